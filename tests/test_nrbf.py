@@ -1,0 +1,356 @@
+"""Tests of the symmetric state, the NRBF Q-function and its Q-learning update (eqs. 3-9)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wheelleg_mjx import nrbf, symmetry
+from wheelleg_mjx.params import LearnerParams
+
+P = LearnerParams()
+
+
+@pytest.fixture(scope="module")
+def grid() -> nrbf.Grid:
+    return nrbf.make_grid(P.force_scale)
+
+
+# --- grid -------------------------------------------------------------------------------------
+
+
+def test_grid_layout(grid: nrbf.Grid) -> None:
+    c = np.asarray(grid.centres)
+    w = np.asarray(grid.widths)
+    assert c.shape == (375, 4) and w.shape == (375,)
+    assert c.dtype == np.float32 and w.dtype == np.float32
+    for d in range(3):
+        vals = np.unique(c[:, d])
+        assert len(vals) == 5
+        np.testing.assert_allclose(vals, -vals[::-1])  # symmetric around zero
+        np.testing.assert_allclose(np.diff(vals), P.force_scale / 2)  # evenly spaced
+        np.testing.assert_allclose(vals, P.force_scale * np.array([-1, -0.5, 0, 0.5, 1]))
+    pivot = np.unique(c[:, 3])
+    np.testing.assert_allclose(pivot, P.force_scale * np.array([0, 0.5, 1]))
+    spacing = P.force_scale / 2
+    np.testing.assert_allclose(w, spacing / 2)  # σ = half the distance between two units
+    # itertools.product order over (d1, d2, d3, d4): the pivot index varies fastest.
+    g = P.force_scale * np.array([-1, -0.5, 0, 0.5, 1])
+    p = P.force_scale * np.array([0, 0.5, 1])
+    np.testing.assert_allclose(c, np.array(list(itertools.product(g, g, g, p))))
+    assert len({tuple(row) for row in c}) == 375
+
+
+def test_grid_rejects_bad_arguments() -> None:
+    with pytest.raises(ValueError):
+        nrbf.make_grid(0.0)
+    with pytest.raises(ValueError):
+        nrbf.make_grid(40.0, n_force=1)
+
+
+# --- eq. (8) ----------------------------------------------------------------------------------
+
+
+def test_q_two_units_by_hand() -> None:
+    # Unit 1 at the origin with σ = 1, unit 2 at (1, 0, 0, 0) with σ = 2; state s = (1, 0, 0, 0).
+    # Exponents: −‖s − c1‖²/σ1² = −1/1 = −1, −‖s − c2‖²/σ2² = 0.
+    # φ1 = e⁻¹ / (e⁻¹ + 1) = 1 / (1 + e) = 0.2689414, φ2 = e / (1 + e) = 0.7310586.
+    centres = jnp.array([[0.0, 0, 0, 0], [1.0, 0, 0, 0]])
+    widths = jnp.array([1.0, 2.0])
+    weights = jnp.array([[1.0, 0, 0, 0, 0, 0, -2.0], [3.0, 0, 0, 0, 0, 5.0, 0]])
+    s = jnp.array([1.0, 0, 0, 0])
+    phi1, phi2 = 1 / (1 + math.e), math.e / (1 + math.e)
+    assert phi1 == pytest.approx(0.2689414, abs=1e-7)
+    g = nrbf.Grid(centres, widths)
+    np.testing.assert_allclose(nrbf.features(s, g), [phi1, phi2], rtol=1e-6)
+    # Q(s, 0) = 1·φ1 + 3·φ2 = 2.4621172, Q(s, 5) = 5·φ2, Q(s, 6) = −2·φ1.
+    expected = [1 * phi1 + 3 * phi2, 0, 0, 0, 0, 5 * phi2, -2 * phi1]
+    assert expected[0] == pytest.approx(2.4621172, abs=1e-6)
+    np.testing.assert_allclose(nrbf.q_values(weights, s, g), expected, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(
+        symmetry.q_values(*(np.asarray(x, np.float64) for x in (weights, s, centres, widths))),
+        expected,
+        rtol=1e-12,
+        atol=1e-12,
+    )
+    assert int(nrbf.greedy_action(weights, s, g)) == 5  # 5·0.731 > 2.462
+
+
+def test_q_full_grid_against_double_loop(grid: nrbf.Grid) -> None:
+    rng = np.random.default_rng(0)
+    weights = rng.normal(size=(375, 7)).astype(np.float32)
+    c = np.asarray(grid.centres, dtype=np.float64)
+    sig = np.asarray(grid.widths, dtype=np.float64)
+    for s in ([3.0, -17.0, 25.0, 11.0], [-55.0, 0.0, 8.0, 39.0], [0.0, 0.0, 0.0, 0.0]):
+        num = [0.0] * 375
+        for i in range(375):
+            d2 = sum((s[k] - c[i][k]) ** 2 for k in range(4))
+            num[i] = math.exp(-d2 / sig[i] ** 2)
+        den = sum(num)
+        expected = [sum(float(weights[i][a]) * num[i] / den for i in range(375)) for a in range(7)]
+        got = nrbf.q_values(jnp.asarray(weights), jnp.asarray(s, jnp.float32), grid)
+        np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-5)
+        assert int(nrbf.greedy_action(jnp.asarray(weights), jnp.asarray(s), grid)) == int(
+            np.argmax(expected)
+        )
+
+
+def test_features_far_away_are_finite_and_normalised(grid: nrbf.Grid) -> None:
+    s = jnp.array([[1e6, 0.0, 0.0, 20.0], [-1e6, 1e6, -1e6, 1e6]], jnp.float32)
+    phi = np.asarray(nrbf.features(s, grid))
+    assert phi.shape == (2, 375)
+    assert np.all(np.isfinite(phi))
+    np.testing.assert_allclose(phi.sum(axis=-1), 1.0, rtol=1e-6)
+    # The nearest units (largest d1) take all the weight.
+    c = np.asarray(grid.centres)
+    assert phi[0, c[:, 0] == P.force_scale].sum() == pytest.approx(1.0, abs=1e-6)
+    # The NumPy path (float64) is stable as well.
+    phi_np = symmetry.nrbf_features(np.asarray(s, np.float64), c, np.asarray(grid.widths))
+    assert np.all(np.isfinite(phi_np))
+    np.testing.assert_allclose(phi_np.sum(axis=-1), 1.0)
+
+
+def test_features_batch_shapes(grid: nrbf.Grid) -> None:
+    s = jnp.zeros((3, 2, 4))
+    assert nrbf.features(s, grid).shape == (3, 2, 375)
+    assert nrbf.q_values(nrbf.init_weights(), s, grid).shape == (3, 2, 7)
+    assert nrbf.greedy_action(nrbf.init_weights(), s, grid).shape == (3, 2)
+
+
+def test_greedy_first_maximum_on_ties(grid: nrbf.Grid) -> None:
+    w = nrbf.init_weights().at[:, 2].set(1.0).at[:, 5].set(1.0)
+    assert int(nrbf.greedy_action(w, jnp.zeros(4), grid)) == 2
+    assert int(nrbf.greedy_action(nrbf.init_weights(), jnp.zeros(4), grid)) == 0
+
+
+# --- eq. (7) and the mirror ---------------------------------------------------------------------
+
+
+def test_symmetric_state_by_hand() -> None:
+    fx = np.array([10.0, 3.0, -5.0, 7.0])  # f_x1, f_x2, f_x3, f_x4
+    # β ≥ 0: (f3 − f4, f1 − f3, f2 − f4, νβ) = (−12, 15, −4, 80·0.2)
+    np.testing.assert_allclose(symmetry.symmetric_state(fx, 0.2, 80.0), [-12, 15, -4, 16])
+    # β < 0: (f4 − f3, f2 − f4, f1 − f3, −νβ) = (12, −4, 15, 16)
+    np.testing.assert_allclose(symmetry.symmetric_state(fx, -0.2, 80.0), [12, -4, 15, 16])
+    np.testing.assert_allclose(symmetry.symmetric_state(fx, 0.0, 80.0), [-12, 15, -4, 0])
+
+
+def test_symmetric_state_traces_under_jit_and_vmap() -> None:
+    rng = np.random.default_rng(1)
+    fx = rng.normal(scale=30, size=(64, 4)).astype(np.float32)
+    beta = rng.uniform(-0.5, 0.5, size=64).astype(np.float32)
+    f = jax.jit(jax.vmap(lambda f, b: symmetry.symmetric_state(f, b, P.nu, xp=jnp)))
+    np.testing.assert_allclose(f(fx, beta), symmetry.symmetric_state(fx, beta, P.nu), rtol=1e-6)
+    a = rng.integers(0, 7, size=64)
+    g = jax.jit(lambda a, b: symmetry.physical_action(a, b, xp=jnp))
+    np.testing.assert_array_equal(g(a, beta), symmetry.physical_action(a, beta))
+
+
+def test_action_mirror_is_an_involution() -> None:
+    m = symmetry.ACTION_MIRROR
+    assert sorted(m) == list(range(7))
+    assert all(m[m[a]] == a for a in range(7))
+    assert m[0] == 0 and {(1, 2), (3, 4), (5, 6)} == {(a, m[a]) for a in (1, 3, 5)}
+    lm = symmetry.LEG_MIRROR
+    assert all(lm[lm[k]] == k for k in range(4)) and lm[0] == 1 and lm[2] == 3
+    assert [int(symmetry.physical_action(a, 0.1)) for a in range(7)] == list(range(7))
+    assert [int(symmetry.physical_action(a, -0.1)) for a in range(7)] == list(m)
+
+
+def test_mirrored_situation_gives_mirrored_action(grid: nrbf.Grid) -> None:
+    rng = np.random.default_rng(2)
+    weights = jnp.asarray(rng.normal(size=(375, 7)), jnp.float32)
+    fx = rng.normal(scale=30, size=(100, 4)).astype(np.float32)
+    beta = rng.uniform(0.01, 0.5, size=100).astype(np.float32) * rng.choice([-1, 1], 100)
+    fx_m = fx[:, list(symmetry.LEG_MIRROR)]  # left and right wheels swapped
+    s = symmetry.symmetric_state(jnp.asarray(fx), jnp.asarray(beta), P.nu, xp=jnp)
+    s_m = symmetry.symmetric_state(jnp.asarray(fx_m), jnp.asarray(-beta), P.nu, xp=jnp)
+    np.testing.assert_array_equal(s, s_m)
+    np.testing.assert_array_equal(
+        nrbf.q_values(weights, s, grid), nrbf.q_values(weights, s_m, grid)
+    )
+    a = symmetry.physical_action(nrbf.greedy_action(weights, s, grid), beta, xp=jnp)
+    a_m = symmetry.physical_action(nrbf.greedy_action(weights, s_m, grid), -beta, xp=jnp)
+    np.testing.assert_array_equal(np.asarray(symmetry.ACTION_MIRROR)[np.asarray(a)], a_m)
+    assert np.any(np.asarray(a) != np.asarray(a_m))  # the mirror is not the identity here
+
+
+# --- eq. (5) ----------------------------------------------------------------------------------
+
+
+def test_td_error_by_hand() -> None:
+    # R = 0.1, γ = 0.7, Q(s, a) = 0.2, max_a' Q(s', a') = 0.3: δ = 0.1 + 0.21 − 0.2 = 0.11.
+    q_next = jnp.array([[0.0, 0.3, -1.0, 0.1, 0.2, 0.0, 0.25], [jnp.nan] * 7])
+    d = nrbf.td_error(
+        jnp.array([0.1, 0.1]), jnp.array([0.2, 0.2]), q_next, 0.7, jnp.array([False, True])
+    )
+    # Terminal: δ = R − Q(s, a) = −0.1, whatever Q(s', ·) holds.
+    np.testing.assert_allclose(d, [0.11, -0.1], rtol=1e-6)
+
+
+# --- eq. (9) ----------------------------------------------------------------------------------
+
+
+def _numpy_increment(phi, actions, delta, valid):
+    """The documented rule D_ia / max(1, A_ia), written as a plain double loop."""
+    n = phi.shape[1]
+    out = np.zeros((n, 7))
+    for i in range(n):
+        for a in range(7):
+            load = drive = 0.0
+            for b in range(len(actions)):
+                if valid[b] and actions[b] == a:
+                    load += phi[b, i]
+                    drive += phi[b, i] * delta[b]
+            out[i, a] = drive / max(1.0, load)
+    return out
+
+
+def test_single_robot_update_is_eq9_by_hand() -> None:
+    # φ = (0.25, 0.75), a = 2, δ = 0.4, α = 0.5 (first trial):
+    # w_i,2 += α φ_i δ = (0.5·0.25·0.4, 0.5·0.75·0.4) = (0.05, 0.15); other actions unchanged.
+    inc = nrbf.batched_increment(
+        jnp.array([[0.25, 0.75]]), jnp.array([2]), jnp.array([0.4]), jnp.array([True])
+    )
+    expected_inc = np.zeros((2, 7))
+    expected_inc[:, 2] = [0.1, 0.3]
+    np.testing.assert_allclose(inc, expected_inc, rtol=1e-6)
+    opt = nrbf.make_optimizer(P)
+    w0 = jnp.full((2, 7), 1.0)
+    w1, _ = nrbf.apply_td_update(opt, opt.init(w0), w0, inc, jnp.int32(0), P)
+    expected = np.ones((2, 7))
+    expected[:, 2] += [0.05, 0.15]
+    np.testing.assert_allclose(w1, expected, rtol=1e-6)
+
+
+def test_single_robot_update_on_full_grid(grid: nrbf.Grid) -> None:
+    rng = np.random.default_rng(3)
+    w0 = jnp.asarray(rng.normal(size=(375, 7)), jnp.float32)
+    s, s_next = jnp.array([5.0, -12.0, 30.0, 8.0]), jnp.array([0.0, -3.0, 22.0, 9.0])
+    a, reward = 4, 0.05
+    q_sa = float(nrbf.q_values(w0, s, grid)[a])
+    q_next = nrbf.q_values(w0, s_next, grid)
+    delta = reward + P.gamma * float(jnp.max(q_next)) - q_sa
+    phi = nrbf.features(s, grid)
+    d = nrbf.td_error(
+        jnp.array([reward]), jnp.array([q_sa]), q_next[None], P.gamma, jnp.array([False])
+    )
+    np.testing.assert_allclose(d, [delta], rtol=1e-5)
+    inc = nrbf.batched_increment(phi[None], jnp.array([a]), d, jnp.array([True]))
+    opt = nrbf.make_optimizer(P)
+    w1, _ = nrbf.apply_td_update(opt, opt.init(w0), w0, inc, jnp.int32(7), P)
+    alpha = 0.5 * 0.997**7
+    expected = np.asarray(w0).copy()
+    expected[:, a] += alpha * np.asarray(phi) * delta  # eq. (9), only the taken action
+    np.testing.assert_allclose(w1, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_two_robots_on_one_unit_by_hand() -> None:
+    # Both fully on the unit (A = 2): the unit moves by the mean δ, (0.2 + 0.4)/2 = 0.3.
+    inc = nrbf.batched_increment(
+        jnp.array([[1.0], [1.0]]), jnp.array([0, 0]), jnp.array([0.2, 0.4]), jnp.array([True, True])
+    )
+    assert float(inc[0, 0]) == pytest.approx(0.3)
+    # Total load 0.3 + 0.5 = 0.8 ≤ 1: the sum of the sequential increments, 0.06 + 0.2 = 0.26.
+    inc = nrbf.batched_increment(
+        jnp.array([[0.3], [0.5]]), jnp.array([0, 0]), jnp.array([0.2, 0.4]), jnp.array([True, True])
+    )
+    assert float(inc[0, 0]) == pytest.approx(0.26)
+    # Different actions never share a weight.
+    inc = nrbf.batched_increment(
+        jnp.array([[1.0], [1.0]]), jnp.array([0, 3]), jnp.array([0.2, 0.4]), jnp.array([True, True])
+    )
+    np.testing.assert_allclose(inc, [[0.2, 0, 0, 0.4, 0, 0, 0]], rtol=1e-6)
+
+
+def test_batched_increment_against_double_loop(grid: nrbf.Grid) -> None:
+    rng = np.random.default_rng(4)
+    b = 24
+    s = rng.normal(scale=[25, 25, 25, 15], size=(b, 4)) + [0, 0, 0, 20]
+    s[:8] = s[0]  # several robots in the same state load the same units
+    phi = np.asarray(nrbf.features(jnp.asarray(s, jnp.float32), grid))
+    actions = rng.integers(0, 7, size=b)
+    actions[:8] = 3
+    delta = rng.normal(size=b).astype(np.float32)
+    valid = rng.random(b) < 0.8
+    valid[:8] = True
+    got = nrbf.batched_increment(
+        jnp.asarray(phi), jnp.asarray(actions), jnp.asarray(delta), jnp.asarray(valid)
+    )
+    expected = _numpy_increment(phi, actions, delta, valid)
+    np.testing.assert_allclose(got, expected, rtol=1e-5, atol=1e-6)
+    assert expected[:, 3].max() > 0 or expected[:, 3].min() < 0
+    assert np.asarray(phi)[:8].sum(axis=0).max() > 1  # the max(1, A) branch is exercised
+    jitted = jax.jit(nrbf.batched_increment)
+    np.testing.assert_allclose(jitted(phi, actions, delta, valid), got, rtol=1e-6, atol=1e-7)
+
+
+def test_masked_nan_entries_do_not_contribute() -> None:
+    phi = jnp.array([[0.4, 0.6], [jnp.nan, jnp.inf]])
+    actions = jnp.array([1, 99])
+    delta = jnp.array([0.5, jnp.nan])
+    valid = jnp.array([True, False])
+    inc = nrbf.batched_increment(phi, actions, delta, valid)
+    expected = np.zeros((2, 7))
+    expected[:, 1] = [0.2, 0.3]
+    np.testing.assert_allclose(inc, expected, rtol=1e-6)
+    opt = nrbf.make_optimizer(P)
+    w0 = jnp.full((2, 7), 0.5)
+    none_valid = nrbf.batched_increment(phi[1:], actions[1:], delta[1:], valid[1:])
+    w1, _ = nrbf.apply_td_update(opt, opt.init(w0), w0, none_valid, jnp.int32(3), P)
+    assert np.all(np.isfinite(w1))
+    np.testing.assert_array_equal(w1, w0)
+
+
+@pytest.mark.parametrize("k", [0, 1, 10, 500])
+def test_alpha_follows_completed_trials(k: int) -> None:
+    opt = nrbf.make_optimizer(P)
+    w0 = nrbf.init_weights()
+    step = jax.jit(lambda w, st, n: nrbf.apply_td_update(opt, st, w, jnp.ones_like(w), n, P))
+    st = opt.init(w0)
+    w1, st = step(w0, st, jnp.int32(k))
+    np.testing.assert_allclose(w1 - w0, 0.5 * 0.997**k, rtol=5e-5)
+    # A second update within the same trial uses the same α: optimizer steps do not decay it.
+    w2, st = step(w1, st, jnp.int32(k))
+    np.testing.assert_allclose(w2 - w1, 0.5 * 0.997**k, rtol=5e-5)
+    assert float(nrbf.alpha_schedule(P)(k)) == pytest.approx(0.5 * 0.997**k, rel=5e-5)
+
+
+def test_apply_td_update_in_scan() -> None:
+    opt = nrbf.make_optimizer(P)
+    w0 = nrbf.init_weights(4)
+
+    def body(carry, k):
+        w, st = carry
+        return nrbf.apply_td_update(opt, st, w, jnp.ones_like(w), k, P), None
+
+    (w, _), _ = jax.lax.scan(body, (w0, opt.init(w0)), jnp.arange(3, dtype=jnp.int32))
+    np.testing.assert_allclose(w, 0.5 * (1 + 0.997 + 0.997**2), rtol=1e-5)
+
+
+# --- eq. (6) ----------------------------------------------------------------------------------
+
+
+def test_boltzmann_frequencies_match_eq6() -> None:
+    q = jnp.array([0.0, 0.01, 0.02, -0.01, 0.005, 0.0, 0.015])
+    t = 0.01
+    e = [math.exp(float(v) / t) for v in q]
+    probs = [v / sum(e) for v in e]
+    np.testing.assert_allclose(nrbf.boltzmann_probs(q, t), probs, rtol=1e-5)
+    n = 20000
+    samples = nrbf.boltzmann_action(jax.random.key(0), jnp.tile(q, (n, 1)), t)
+    assert samples.shape == (n,)
+    freq = np.bincount(np.asarray(samples), minlength=7) / n
+    np.testing.assert_allclose(freq, probs, atol=0.02)
+
+
+def test_boltzmann_small_temperature_is_greedy() -> None:
+    q = jnp.array([0.1, 0.3, 0.2, 0.0, -0.5, 0.29, 0.1])
+    samples = nrbf.boltzmann_action(jax.random.key(1), jnp.tile(q, (1000, 1)), 1e-5)
+    assert np.all(np.asarray(samples) == 1)
+    np.testing.assert_allclose(nrbf.boltzmann_probs(q, 1e-5), np.eye(7)[1], atol=1e-6)

@@ -1,0 +1,1 @@
+"""wheelleg_mjx: massively parallel obstacle-negotiation learning for a wheel-on-leg robot."""

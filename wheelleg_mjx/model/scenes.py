@@ -1,0 +1,346 @@
+"""The obstacle scenes of the paper (Fig. 3, Fig. 5), built in code from small validated specs.
+
+World frame: the robot starts at the origin facing +x, its front axle at x = wheelbase / 2; y is
+to the robot's left. Distances in the specs are measured along x from the front axle at the
+start to the obstacle's near face on the track's centreline (or on the wheels' line, for the
+thin block). Angles are in degrees, as the paper quotes them. ``mirror`` swaps left and right.
+
+The training step's yaw is the only obstacle parameter that varies from trial to trial. In C
+MuJoCo it is baked into the model; for MJX, :func:`step_pose` computes the step's pose from a
+(traced) yaw with the same code, and :func:`batch_step_yaw` writes a batch of poses into
+``geom_pos`` / ``geom_quat`` so that robots with different yaws share one compiled program.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from wheelleg_mjx.model import robot
+from wheelleg_mjx.params import RobotParams, _p
+
+MAX_HEIGHT = 0.3  # m, twice the wheel diameter: taller is absurd for this robot
+MAX_DISTANCE = 20.0  # m
+STEP_GEOM = "step"
+OBSTACLE_RGBA = "0.75 0.55 0.35 1"
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ValueError(msg)
+
+
+def _check_height(name: str, h: float) -> None:
+    _check(
+        isinstance(h, (int, float)) and math.isfinite(h) and 0 < h <= MAX_HEIGHT,
+        f"{name} must be a height in (0, {MAX_HEIGHT}] m, got {h!r}",
+    )
+
+
+def _check_length(name: str, x: float, lo: float = 0.0, hi: float = MAX_DISTANCE) -> None:
+    _check(
+        isinstance(x, (int, float)) and math.isfinite(x) and lo < x <= hi,
+        f"{name} must be in ({lo}, {hi}] m, got {x!r}",
+    )
+
+
+def _check_yaw(name: str, yaw: float) -> None:
+    _check(
+        isinstance(yaw, (int, float)) and math.isfinite(yaw) and 0 <= yaw <= 90,
+        f"{name} must be in [0, 90] degrees (use mirror=True for the other side), got {yaw!r}",
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class FlatSpec:
+    """Flat ground only."""
+
+    mirror: bool = _p(False, "-", "-", "left/right swap (no effect on flat ground)")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingSpec:
+    """Training track of paper Fig. 3: thin block before the right wheels, then a yawed step."""
+
+    yaw: float = _p(0.0, "deg", "paper", "step rotation about the vertical, drawn in [0, 15]")
+    height: float = _p(0.15, "m", "paper", "block and step height: the wheel diameter")
+    block_distance: float = _p(
+        1.0,
+        "m",
+        "paper (Fig. 3 reads 1 m)",
+        "front axle at start to the block's near face",
+    )
+    block_thickness: float = _p(
+        0.05,
+        "m",
+        "assumed, thin enough that the front wheel lands before the rear one arrives",
+        "block size along x",
+    )
+    block_width: float = _p(
+        0.30,
+        "m",
+        "assumed, covers the right wheels' path and stays 0.21 m clear of the left",
+        "block size along y, centred on the right wheels' line",
+    )
+    step_distance: float = _p(
+        3.0,
+        "m",
+        "paper (Fig. 3 reads 3 m), read as from the start",
+        "front axle to the step",
+    )
+    step_depth: float = _p(1.5, "m", "assumed, room for all four wheels", "step size along x")
+    step_width: float = _p(4.0, "m", "assumed, wider than any excursion", "step size along y")
+    mirror: bool = _p(False, "-", "-", "block before the left wheels, step yawed the other way")
+
+    def __post_init__(self):
+        _check_yaw("yaw", self.yaw)
+        _check_height("height", self.height)
+        _check_length("block_distance", self.block_distance)
+        _check_length("block_thickness", self.block_thickness, hi=0.3)
+        _check_length("block_width", self.block_width, hi=0.5)
+        _check_length("step_depth", self.step_depth)
+        _check_length("step_width", self.step_width)
+        _check(
+            self.step_distance > self.block_distance + self.block_thickness + 1.0,
+            f"step_distance must leave at least 1 m after the block, got {self.step_distance!r}",
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class CylinderSpec:
+    """A cylinder lying crosswise on the ground, like a fallen trunk (paper Fig. 5a)."""
+
+    angle: float = _p(10.0, "deg", "paper (10, 20, 30)", "approach angle, 0 = frontal")
+    height: float = _p(0.15, "m", "paper", "cylinder diameter: the wheel diameter")
+    distance: float = _p(1.0, "m", "assumed", "front axle to the cylinder on the centreline")
+    length: float = _p(4.0, "m", "assumed, its ends stay far from the robot", "cylinder length")
+    mirror: bool = _p(False, "-", "-", "approach angle to the other side")
+
+    def __post_init__(self):
+        _check(
+            isinstance(self.angle, (int, float)) and math.isfinite(self.angle),
+            f"angle must be a finite number of degrees, got {self.angle!r}",
+        )
+        _check(abs(self.angle) < 80, f"angle must be within ±80 degrees, got {self.angle!r}")
+        _check_height("height", self.height)
+        _check_length("distance", self.distance)
+        _check_length("length", self.length)
+
+
+@dataclasses.dataclass(frozen=True)
+class BeamsSpec:
+    """A fixed heap of three beams of square cross-section (paper Fig. 5b)."""
+
+    height: float = _p(0.075, "m", "paper", "beam cross-section side: the wheel radius")
+    distance: float = _p(1.0, "m", "assumed", "front axle to the first beam")
+    length: float = _p(1.2, "m", "assumed", "beam length")
+    mirror: bool = _p(False, "-", "-", "heap mirrored left/right")
+
+    def __post_init__(self):
+        _check_height("height", self.height)
+        _check_length("distance", self.distance)
+        _check_length("length", self.length, hi=5.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class StepSpec:
+    """A single step of given height and yaw."""
+
+    height: float = _p(0.15, "m", "paper", "step height")
+    yaw: float = _p(0.0, "deg", "-", "step rotation about the vertical")
+    distance: float = _p(1.0, "m", "assumed", "front axle to the step on the centreline")
+    depth: float = _p(1.5, "m", "assumed", "step size along x")
+    width: float = _p(4.0, "m", "assumed", "step size along y")
+    mirror: bool = _p(False, "-", "-", "yaw to the other side")
+
+    def __post_init__(self):
+        _check_yaw("yaw", self.yaw)
+        _check_height("height", self.height)
+        _check_length("distance", self.distance)
+        _check_length("depth", self.depth)
+        _check_length("width", self.width)
+
+
+SPECS: dict[str, type] = {
+    "flat": FlatSpec,
+    "training": TrainingSpec,
+    "cylinder": CylinderSpec,
+    "beams": BeamsSpec,
+    "step": StepSpec,
+}
+SPEC_CLASSES: tuple[type, ...] = tuple(SPECS.values())
+
+
+def _quat_z(yaw_rad: float) -> tuple[float, float, float, float]:
+    return (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
+
+
+def _box(name: str, pos, size, quat=(1.0, 0.0, 0.0, 0.0)) -> str:
+    f = lambda v: " ".join(f"{x:.6g}" for x in v)  # noqa: E731
+    return (
+        f'<geom name="{name}" type="box" pos="{f(pos)}" size="{f(size)}" quat="{f(quat)}" '
+        f'contype="{robot.OBSTACLE_CONTYPE}" conaffinity="0" rgba="{OBSTACLE_RGBA}"/>'
+    )
+
+
+def step_pose(
+    yaw_deg: Any, height: float, distance: float, depth: float, p: RobotParams, xp=np
+) -> tuple[Any, Any]:
+    """Centre ``[3]`` and quaternion ``[4]`` of a step box yawed by ``yaw_deg`` (may be traced).
+
+    The step turns about the point where its near face crosses the track's centreline.
+    ``xp`` is ``numpy`` for the C model and ``jax.numpy`` for a batch of MJX models.
+    """
+    yaw = xp.asarray(yaw_deg) * (math.pi / 180.0)
+    x0 = p.wheelbase / 2 + distance
+    pos = xp.stack([x0 + xp.cos(yaw) * depth / 2, xp.sin(yaw) * depth / 2, height / 2 + 0 * yaw])
+    zero = 0 * yaw
+    quat = xp.stack([xp.cos(yaw / 2), zero, zero, xp.sin(yaw / 2)])
+    return pos, quat
+
+
+def _step_xml(spec_yaw: float, mirror: bool, height, distance, depth, width, p) -> str:
+    yaw = -spec_yaw if mirror else spec_yaw
+    pos, quat = step_pose(yaw, height, distance, depth, p)
+    return _box(STEP_GEOM, pos, (depth / 2, width / 2, height / 2), quat)
+
+
+def _obstacles_xml(spec: Any, p: RobotParams) -> str:
+    """The obstacle geoms of a scene, in the world body."""
+    side = -1.0 if spec.mirror else 1.0
+    front = p.wheelbase / 2
+    if isinstance(spec, FlatSpec):
+        return ""
+    if isinstance(spec, TrainingSpec):
+        h = spec.height
+        block = _box(
+            "block",
+            (front + spec.block_distance + spec.block_thickness / 2, -side * p.track / 2, h / 2),
+            (spec.block_thickness / 2, spec.block_width / 2, h / 2),
+        )
+        step = _step_xml(
+            spec.yaw, spec.mirror, h, spec.step_distance, spec.step_depth, spec.step_width, p
+        )
+        return block + step
+    if isinstance(spec, StepSpec):
+        return _step_xml(
+            spec.yaw, spec.mirror, spec.height, spec.distance, spec.depth, spec.width, p
+        )
+    if isinstance(spec, CylinderSpec):
+        r = spec.height / 2
+        a = math.radians(side * spec.angle)
+        # Modelled as a long capsule: MJX collides spheres and capsules with capsules, and the
+        # rounded ends lie far outside the robot's path.
+        dx, dy = -math.sin(a) * spec.length / 2, math.cos(a) * spec.length / 2
+        x0 = front + spec.distance + r
+        return (
+            f'<geom name="cylinder" type="capsule" size="{r:.6g}" '
+            f'fromto="{x0 - dx:.6g} {-dy:.6g} {r:.6g} {x0 + dx:.6g} {dy:.6g} {r:.6g}" '
+            f'contype="{robot.OBSTACLE_CONTYPE}" conaffinity="0" rgba="{OBSTACLE_RGBA}"/>'
+        )
+    if isinstance(spec, BeamsSpec):
+        s, half = spec.height, spec.length / 2
+        x0 = front + spec.distance + s / 2
+        beams = (  # (x, y, z, yaw in degrees) of each beam centre: two on the ground, one on top
+            (x0, 0.0, s / 2, 10.0),
+            (x0 + 1.6 * s, 0.1, s / 2, -15.0),
+            (x0 + 0.8 * s, -0.05, 1.5 * s, 25.0),
+        )
+        return "".join(
+            _box(
+                f"beam{i}",
+                (x, side * y, z),
+                (s / 2, half, s / 2),
+                _quat_z(math.radians(side * yaw)),
+            )
+            for i, (x, y, z, yaw) in enumerate(beams)
+        )
+    raise TypeError(f"not a scene spec: {spec!r}")
+
+
+def scene_xml(spec: Any, p: RobotParams | None = None) -> str:
+    """The complete MJCF of ``spec``'s scene with the robot in its home pose."""
+    p = p or RobotParams()
+    return f"""<mujoco model="wheelleg_{type(spec).__name__.removesuffix("Spec").lower()}">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{p.timestep}" integrator="implicitfast" cone="pyramidal"
+          iterations="{p.solver_iterations}" ls_iterations="{p.ls_iterations}"/>
+  <default>
+    <geom friction="{p.friction} 0.005 0.0001"/>
+  </default>
+  <visual>
+    <global offwidth="960" offheight="540"/>
+  </visual>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.82 0.82 0.82" rgb2="0.7 0.7 0.7"
+             width="256" height="256"/>
+    <material name="grid" texture="grid" texrepeat="8 8" texuniform="true"/>
+  </asset>
+  <worldbody>
+    <light pos="0 -2 4" dir="0 0.4 -1" directional="true"/>
+    <geom name="floor" type="plane" size="0 0 0.05" material="grid"
+          contype="{robot.FLOOR_CONTYPE}" conaffinity="0"/>
+    {_obstacles_xml(spec, p)}
+    {robot.robot_body_xml(p)}
+  </worldbody>
+  {robot.robot_tendon_actuator_xml(p)}
+  {robot.home_keyframe_xml(p)}
+</mujoco>
+"""
+
+
+def make_spec(name: str, **options: Any) -> Any:
+    """The validated spec of scene ``name`` with ``options`` (fields of its spec class)."""
+    if name not in SPECS:
+        raise ValueError(f"unknown scene {name!r}; choose one of {', '.join(SPECS)}")
+    cls = SPECS[name]
+    allowed = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise ValueError(
+            f"scene {name!r} takes no option {', '.join(unknown)}; allowed: {', '.join(allowed)}"
+        )
+    return cls(**options)
+
+
+def load_scene(
+    name: str, robot_params: RobotParams | None = None, **options: Any
+) -> mujoco.MjModel:
+    """Compile scene ``name`` ('flat', 'training', 'cylinder', 'beams', 'step') with C MuJoCo.
+
+    ``options`` are the fields of the scene's spec, e.g. ``load_scene("training", yaw=7.5)``,
+    ``load_scene("cylinder", angle=20, mirror=True)``. Bad values raise ValueError.
+    """
+    spec = make_spec(name, **options)
+    return mujoco.MjModel.from_xml_string(scene_xml(spec, robot_params))
+
+
+def batch_step_yaw(
+    mx: Any, m: mujoco.MjModel, yaws_deg: Any, spec: TrainingSpec, p: RobotParams | None = None
+) -> tuple[Any, Any]:
+    """A batch of MJX training models, one step yaw ``[B]`` (degrees) each, sharing one program.
+
+    Returns ``(batched_model, in_axes)`` for ``jax.vmap(..., in_axes=(in_axes, ...))``: only
+    ``geom_pos`` and ``geom_quat`` carry a batch axis.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    p = p or RobotParams()
+    gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, STEP_GEOM)
+    if gid < 0:
+        raise ValueError("the model has no step geom; build it with load_scene('training')")
+    yaws = jnp.asarray(yaws_deg, dtype=jnp.float32) * (-1.0 if spec.mirror else 1.0)
+    pos, quat = jax.vmap(
+        lambda y: step_pose(y, spec.height, spec.step_distance, spec.step_depth, p, xp=jnp)
+    )(yaws)
+    b = yaws.shape[0]
+    geom_pos = jnp.broadcast_to(mx.geom_pos, (b,) + mx.geom_pos.shape).at[:, gid].set(pos)
+    geom_quat = jnp.broadcast_to(mx.geom_quat, (b,) + mx.geom_quat.shape).at[:, gid].set(quat)
+    batched = mx.replace(geom_pos=geom_pos, geom_quat=geom_quat)
+    in_axes = jax.tree_util.tree_map(lambda _: None, mx).replace(geom_pos=0, geom_quat=0)
+    return batched, in_axes

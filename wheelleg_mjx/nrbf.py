@@ -1,0 +1,173 @@
+"""NRBF Q-function and its Q-learning update (paper section IV, eqs. 3-9)."""
+
+from __future__ import annotations
+
+import itertools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from wheelleg_mjx import symmetry
+from wheelleg_mjx.params import LearnerParams
+
+N_ACTIONS = symmetry.N_ACTIONS
+
+
+class Grid(NamedTuple):
+    """NRBF units: centres ``[N, 4]`` in the symmetric state space of eq. (7), widths σ ``[N]``."""
+
+    centres: jax.Array
+    widths: jax.Array
+
+
+def make_grid(force_scale: float, n_force: int = 5, n_pivot: int = 3) -> Grid:
+    """The unit layout of paper section IV-B (N = 5·5·5·3 = 375 with the defaults).
+
+    Each of the three force dimensions of s gets ``n_force`` centres evenly spaced on
+    [−force_scale, force_scale], symmetric around zero (force_scale·{−1, −0.5, 0, 0.5, 1}).
+    The pivot dimension (ν β ≥ 0, already on the force scale through ν) gets ``n_pivot``
+    centres on [0, force_scale]: the one at zero and the positive ones (force_scale·{0, 0.5, 1}).
+    Every unit has σ = half the spacing of the force centres (force_scale / 4 by default, which
+    is also half the pivot spacing with the defaults).
+
+    Unit order is ``itertools.product`` order over (d1, d2, d3, d4): unit
+    k = ((i1·n_force + i2)·n_force + i3)·n_pivot + i4 has centre (g[i1], g[i2], g[i3], p[i4]),
+    the last (pivot) index varying fastest. Returns float32 arrays, centres ``[N, 4]``,
+    widths ``[N]``.
+    """
+    if n_force < 2 or n_pivot < 2 or not force_scale > 0:
+        raise ValueError("make_grid needs n_force >= 2, n_pivot >= 2 and force_scale > 0")
+    g = np.linspace(-force_scale, force_scale, n_force)
+    p = np.linspace(0.0, force_scale, n_pivot)
+    centres = np.array(list(itertools.product(g, g, g, p)))
+    sigma = 0.5 * (g[1] - g[0])
+    widths = np.full(len(centres), sigma)
+    return Grid(jnp.asarray(centres, jnp.float32), jnp.asarray(widths, jnp.float32))
+
+
+def init_weights(n_units: int = 375) -> jax.Array:
+    """Initial NRBF weights: zeros ``[n_units, 7]`` float32 (all Q-values start at 0)."""
+    return jnp.zeros((n_units, N_ACTIONS), jnp.float32)
+
+
+def features(s: jax.Array, grid: Grid) -> jax.Array:
+    """Normalised RBF activations of eq. (8): s ``[..., 4]`` -> φ ``[..., N]`` (sums to 1)."""
+    return symmetry.nrbf_features(s, grid.centres, grid.widths, xp=jnp)
+
+
+def q_values(weights: jax.Array, s: jax.Array, grid: Grid) -> jax.Array:
+    """Q(s, ·) of eq. (8): weights ``[N, 7]``, s ``[..., 4]`` -> ``[..., 7]``."""
+    return symmetry.q_values(weights, s, grid.centres, grid.widths, xp=jnp)
+
+
+def greedy_action(weights: jax.Array, s: jax.Array, grid: Grid) -> jax.Array:
+    """π(s) = argmax_a Q(s, a), eq. (3): s ``[..., 4]`` -> ``[...]`` int32 (symmetric frame).
+
+    First maximum on ties; map to the robot's action with ``symmetry.physical_action``.
+    """
+    return symmetry.greedy_action(weights, s, grid.centres, grid.widths, xp=jnp)
+
+
+def boltzmann_probs(q: jax.Array, temperature: float | jax.Array) -> jax.Array:
+    """P_s(a) = exp(Q(s,a)/t) / Σ_i exp(Q(s,i)/t), eq. (6): q ``[..., 7]`` -> ``[..., 7]``."""
+    return jax.nn.softmax(q / temperature, axis=-1)
+
+
+def boltzmann_action(key: jax.Array, q: jax.Array, temperature: float | jax.Array) -> jax.Array:
+    """Sample an action from the Boltzmann distribution of eq. (6).
+
+    q ``[..., 7]`` -> ``[...]`` int32; each leading index draws independently from ``key``.
+    """
+    return jax.random.categorical(key, q / temperature, axis=-1)
+
+
+def td_error(
+    reward: jax.Array,
+    q_sa: jax.Array,
+    q_next: jax.Array,
+    gamma: float | jax.Array,
+    terminal: jax.Array,
+) -> jax.Array:
+    """Temporal-difference error of eq. (5): δ = R + γ·max_a' Q(s', a')·(1 − terminal) − Q(s, a).
+
+    reward ``[B]``, q_sa ``[B]`` = Q(s, a), q_next ``[B, 7]`` = Q(s', ·), terminal ``[B]`` bool
+    -> δ ``[B]``. ``terminal`` is true when the trial ended by success or failure at s', so no
+    value is bootstrapped from s' (q_next is then ignored, even if non-finite). A time-out is
+    NOT terminal: the trial was cut, not finished, so it bootstraps from Q(s', ·) as usual.
+    """
+    future = jnp.where(terminal, 0.0, jnp.max(q_next, axis=-1))
+    return reward + gamma * future - q_sa
+
+
+def batched_increment(
+    phi: jax.Array, actions: jax.Array, delta: jax.Array, valid: jax.Array
+) -> jax.Array:
+    """Weight increment per unit of α for B robots updating one Q-function, eq. (9).
+
+    phi ``[B, N]`` (φ(s_b) of eq. 8), actions ``[B]`` int (the action a_b taken at s_b),
+    delta ``[B]`` (δ_b of eq. 5), valid ``[B]`` bool -> ``[N, 7]``.
+
+    Design decision of this project (the paper trains one robot): for unit i and action a let
+    A_ia = Σ_b valid_b·[a_b = a]·φ_ib and D_ia = Σ_b valid_b·[a_b = a]·φ_ib·δ_b. The increment
+    is Δw_ia = α · D_ia / max(1, A_ia), and this function returns D_ia / max(1, A_ia). With
+    B = 1 this is exactly eq. (9), w_ia ← w_ia + α φ_i δ (as φ_i ≤ 1). When several robots load
+    one unit with total activation above 1, the unit moves by α times their activation-weighted
+    mean TD error, so B robots never overshoot the way a plain sum of B increments would; units
+    touched by one robot (A_ia ≤ 1) move as in the sequential update.
+
+    Masked entries (valid_b false) contribute nothing even if their φ or δ is NaN/inf, and
+    their action id may be anything.
+    """
+    valid = jnp.asarray(valid, bool)
+    onehot = valid[:, None] & (actions[:, None] == jnp.arange(N_ACTIONS))  # [B, 7]
+    onehot = onehot.astype(phi.dtype)
+    phi_m = jnp.where(valid[:, None], phi, 0.0)  # [B, N]
+    delta_m = jnp.where(valid, delta, 0.0)  # [B]
+    load = phi_m.T @ onehot  # A [N, 7]
+    drive = (phi_m * delta_m[:, None]).T @ onehot  # D [N, 7]
+    return drive / jnp.maximum(1.0, load)
+
+
+def alpha_schedule(p: LearnerParams) -> optax.Schedule:
+    """α(k) = alpha0 · alpha_decay^k after k completed trials (paper: 0.5 · 0.997^k, eq. 5).
+
+    ``p`` must hold concrete numbers (close over it; do not pass it as a traced jit argument),
+    as optax checks ``decay_rate`` in Python. The returned schedule accepts a traced k.
+    """
+    return optax.exponential_decay(
+        init_value=p.alpha0, transition_steps=1, decay_rate=p.alpha_decay
+    )
+
+
+def make_optimizer(p: LearnerParams) -> optax.GradientTransformation:
+    """Plain SGD whose learning rate is an injected hyperparameter, set per trial count."""
+    return optax.inject_hyperparams(optax.sgd)(learning_rate=p.alpha0)
+
+
+def apply_td_update(
+    optimizer: optax.GradientTransformation,
+    opt_state: optax.OptState,
+    weights: jax.Array,
+    increment: jax.Array,
+    trials_done: jax.Array,
+    p: LearnerParams,
+) -> tuple[jax.Array, optax.OptState]:
+    """Apply eq. (9): weights ← weights + α(trials_done) · increment, through optax.
+
+    weights, increment ``[N, 7]`` (increment from :func:`batched_increment`); trials_done is the
+    number of COMPLETED trials (int32, may be traced), not the optimizer step count. The
+    learning rate of ``opt_state`` (from :func:`make_optimizer`) is set to
+    ``alpha_schedule(p)(trials_done)`` and SGD is stepped with gradient −increment.
+    Returns (new weights ``[N, 7]``, new opt_state). Jittable; ``p`` must be concrete.
+    """
+    old_lr = opt_state.hyperparams["learning_rate"]
+    lr = jnp.asarray(alpha_schedule(p)(trials_done), dtype=jnp.result_type(old_lr))
+    hyper = dict(opt_state.hyperparams)
+    hyper["learning_rate"] = lr
+    opt_state = opt_state._replace(hyperparams=hyper)
+    grad = -increment.astype(weights.dtype)
+    updates, opt_state = optimizer.update(grad, opt_state, weights)
+    return optax.apply_updates(weights, updates), opt_state

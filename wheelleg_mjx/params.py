@@ -1,0 +1,307 @@
+"""The parameter table: every number of the robot, its control and its learner, in one place.
+
+Each field carries its unit and its source: ``paper`` for a figure that Bouton, Grand & Ben Amar
+(ICRA 2017) publish, ``assumed, because ...`` for a value chosen here. The MJCF builder, the
+controller and the learner read their numbers from these dataclasses (or from the compiled
+model), never from a second copy. ``python -m wheelleg_mjx.params`` prints the table as
+Markdown; ``docs/parameters.md`` is that output, and a test keeps the two in sync.
+
+Sign and frame conventions used throughout the package:
+
+* Robot frame: x forward, y left, z up. Legs are numbered as in the paper (section IV-B):
+  0 = front-left (f_x1), 1 = front-right (f_x2), 2 = rear-left (f_x3), 3 = rear-right (f_x4).
+* θ_b (upper segment): 0 when horizontal, positive when the knee moves down, i.e. a positive
+  SEA torque τ_b pushes the wheel into the ground and so carries load.
+* θ_c (lower segment): deviation from the chassis vertical, positive when the wheel moves
+  towards the chassis centre (inward). Each leg's own frame points outward along its upper
+  segment (front legs forward, rear legs backward); in that frame eq. (1) holds with the + sign.
+* β (steering pivot): angle of the front half about the vertical, relative to the rear half;
+  positive turns the front half to the left.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from typing import Any
+
+import jax
+
+
+def _p(value: Any, unit: str, source: str, doc: str) -> Any:
+    """A dataclass field with its unit, source and meaning attached as metadata."""
+    return dataclasses.field(default=value, metadata={"unit": unit, "source": source, "doc": doc})
+
+
+def _pytree(cls):
+    """Frozen dataclass registered as a JAX pytree whose fields are all leaves."""
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    return jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotParams:
+    """Mechanism of the robot (paper section II, Fig. 1)."""
+
+    total_mass: float = _p(10.0, "kg", "paper", "total mass; the split below adds up to it")
+    wheelbase: float = _p(0.58, "m", "paper", "front to rear wheel axle, legs at rest")
+    track: float = _p(0.36, "m", "paper", "left to right wheel centre")
+    wheel_radius: float = _p(0.075, "m", "paper", "R; the paper gives a 0.15 m diameter")
+    leg_height: float = _p(
+        0.21,
+        "m",
+        "paper",
+        "initial leg height, read as L_c: hip axis to wheel axle with the lower segment vertical",
+    )
+    friction: float = _p(0.5, "-", "paper", "ground friction coefficient, pyramidal cone")
+    timestep: float = _p(0.001, "s", "paper", "simulation step")
+    upper_length: float = _p(
+        0.14,
+        "m",
+        "assumed, because it puts the hips 0.15 m from the pivot and gives ±0.11 m "
+        "of wheel travel over the θ_b range",
+        "L_b, upper segment from hip to knee",
+    )
+    chassis_half_mass: float = _p(
+        3.0,
+        "kg",
+        "assumed, because batteries, motors and electronics sit on the chassis",
+        "mass of each chassis half (front, rear)",
+    )
+    upper_mass: float = _p(0.3, "kg", "assumed, a light aluminium lever", "upper segment")
+    lower_mass: float = _p(0.3, "kg", "assumed, a light aluminium link", "lower segment")
+    wheel_mass: float = _p(0.4, "kg", "assumed, wheel and hub motor", "wheel")
+    chassis_half_length: float = _p(
+        0.24,
+        "m",
+        "assumed, to reach just past the hips",
+        "length of each chassis half along x",
+    )
+    chassis_width: float = _p(
+        0.26,
+        "m",
+        "assumed, leaves room for the wheels inside the 0.36 m track",
+        "chassis width",
+    )
+    chassis_thickness: float = _p(0.06, "m", "assumed", "chassis plate thickness")
+    wheel_width: float = _p(0.04, "m", "assumed", "visual cylinder width of a wheel")
+    r_b: float = _p(0.03, "m", "assumed", "R_b, upper-segment pulley radius (SEA)")
+    r_m: float = _p(0.015, "m", "assumed", "R_m, motor pulley radius (SEA)")
+    k_v: float = _p(
+        9700.0,
+        "N/m",
+        "assumed, because 2 R_b² k_v = 17.5 N·m/rad deflects 0.2 rad under a quarter of the weight",
+        "k_v, SEA spring stiffness",
+    )
+    r_c: float = _p(0.02, "m", "assumed", "R_c, lower-segment pulley radius")
+    k_h: float = _p(
+        26000.0,
+        "N/m",
+        "assumed, because 2 R_c² k_h = 20.8 N·m/rad lets a 30 N horizontal "
+        "push deflect the lower segment by 0.3 rad",
+        "k_h, antagonist spring stiffness",
+    )
+    upper_range: float = _p(0.9, "rad", "assumed, ±52° of lever travel", "|θ_b| limit")
+    lower_range: float = _p(
+        1.2,
+        "rad",
+        "assumed",
+        "|θ_c − θ_b| limit of the knee hinge (relative angle)",
+    )
+    motor_range: float = _p(
+        3.0,
+        "rad",
+        "assumed, covers θ_b range plus spring deflection through R_b/R_m = 2",
+        "|θ_m| limit of the SEA motor pulley",
+    )
+    motor_speed: float = _p(6.0, "rad/s", "assumed, a geared DC motor", "SEA motor speed limit")
+    joint_damping: float = _p(
+        0.05,
+        "N·m·s/rad",
+        "assumed, bearing friction",
+        "damping of hip and knee hinges",
+    )
+    joint_armature: float = _p(
+        0.002,
+        "kg·m²",
+        "assumed, reflected pulley inertia",
+        "armature of hip and knee hinges",
+    )
+    wheel_torque: float = _p(
+        1.5,
+        "N·m",
+        "assumed, because more than μ·m·g·R/4 ≈ 0.9 N·m only spins the wheel",
+        "wheel motor torque limit",
+    )
+    wheel_gain: float = _p(2.0, "N·m·s/rad", "assumed", "wheel velocity servo gain")
+    wheel_armature: float = _p(
+        0.005,
+        "kg·m²",
+        "assumed, reflected rotor inertia of a geared hub motor",
+        "wheel armature",
+    )
+    pivot_range: float = _p(0.5, "rad", "assumed, ±29°", "|β| limit of the steering pivot")
+    pivot_kp: float = _p(60.0, "N·m/rad", "assumed", "steering pivot position servo stiffness")
+    pivot_kv: float = _p(6.0, "N·m·s/rad", "assumed", "steering pivot servo damping")
+    pivot_torque: float = _p(15.0, "N·m", "assumed", "steering pivot torque limit")
+    solver_iterations: int = _p(
+        8,
+        "-",
+        "assumed, MJX's Newton solver converges in few iterations",
+        "constraint solver",
+    )
+    ls_iterations: int = _p(8, "-", "assumed", "line-search iterations of the solver")
+
+    @property
+    def sea_stiffness(self) -> float:
+        """2 R_b² k_v: rotational stiffness of the SEA seen by the hip (paper, after eq. 1)."""
+        return 2.0 * self.r_b**2 * self.k_v
+
+    @property
+    def lower_stiffness(self) -> float:
+        """2 R_c² k_h: rotational stiffness holding the lower segment vertical (after eq. 1)."""
+        return 2.0 * self.r_c**2 * self.k_h
+
+
+@_pytree
+class ControlParams:
+    """Gains, rates and limits of the control layer (paper sections II-C and III)."""
+
+    speed: float = _p(
+        0.3,
+        "m/s",
+        "paper",
+        "V_d, desired velocity (the 'initial speed' of section IV-C)",
+    )
+    crossing_speed_factor: float = _p(
+        0.3,
+        "-",
+        "paper",
+        "V_d is slowed by 70% in actions 2-7 (section IV-A)",
+    )
+    k_omega: float = _p(
+        2.0,
+        "1/rad",
+        "assumed, +40% wheel speed at 0.2 rad of lag",
+        "k_ω, wheel speed adaptation gain of eq. (2)",
+    )
+    roll_kp: float = _p(60.0, "N·m/rad", "assumed, ≈15 rad/s for 0.25 kg·m²", "posture PD, roll")
+    roll_kd: float = _p(4.0, "N·m·s/rad", "assumed, well damped", "posture PD, roll rate")
+    pitch_kp: float = _p(100.0, "N·m/rad", "assumed, ≈14 rad/s for 0.5 kg·m²", "posture PD, pitch")
+    pitch_kd: float = _p(8.0, "N·m·s/rad", "assumed, well damped", "posture PD, pitch rate")
+    height_kp: float = _p(800.0, "N/m", "assumed, ≈9 rad/s for 10 kg", "posture PD, elevation")
+    height_kd: float = _p(60.0, "N·s/m", "assumed, well damped", "posture PD, elevation rate")
+    sea_gain: float = _p(
+        40.0,
+        "1/s",
+        "assumed, SEA loop 3× faster than the posture loop",
+        "motor speed per rad of motor-angle error in the SEA torque loop",
+    )
+    torque_margin: float = _p(
+        0.3,
+        "N·m",
+        "assumed, ≈2 N of wheel load",
+        "least hip torque kept by actions 2-3",
+    )
+    bend_pitch: float = _p(
+        0.12,
+        "rad",
+        "assumed",
+        "actions 4-5: nose-down pitch that moves the CoM forward",
+    )
+    bend_roll: float = _p(
+        0.12,
+        "rad",
+        "assumed",
+        "actions 4-5: roll that moves the CoM away from the freed leg",
+    )
+    pivot_rate: float = _p(0.25, "rad/s", "assumed", "actions 6-7: steering pivot speed")
+    course_k_y: float = _p(1.5, "rad/m", "assumed", "action 1 steering: gain on lateral offset")
+    course_k_psi: float = _p(1.5, "rad/rad", "assumed", "action 1 steering: gain on heading")
+    course_rate: float = _p(
+        0.5,
+        "rad/s",
+        "assumed",
+        "action 1 steering: largest rate of the pivot reference",
+    )
+
+
+@_pytree
+class LearnerParams:
+    """Q-learning with an NRBF Q-function (paper section IV)."""
+
+    decision_period: float = _p(0.3, "s", "paper", "time between two decisions and updates")
+    gamma: float = _p(0.7, "-", "paper", "γ, discount factor")
+    alpha0: float = _p(0.5, "-", "paper", "α at the first trial")
+    alpha_decay: float = _p(0.997, "-", "paper", "α is multiplied by this after every trial")
+    temperature: float = _p(
+        0.01,
+        "m²/s²",
+        "assumed, the size of the reward gap (≈0.01-0.1) between a stalled "
+        "action 1 and a crossing action",
+        "t, Boltzmann temperature of eq. (6)",
+    )
+    force_scale: float = _p(
+        40.0,
+        "N",
+        "assumed from measured f_x differences (docs/parameters.md)",
+        "half-width of the NRBF grid in each force dimension",
+    )
+    nu: float = _p(
+        80.0,
+        "N/rad",
+        "assumed, maps the pivot range 0.5 rad onto the grid",
+        "ν, dilatation of β in eq. (7)",
+    )
+    start_speed: float = _p(
+        0.27,
+        "m/s",
+        "assumed, 90% of V_d, since a velocity servo approaches V_d asymptotically",
+        "learning updates begin once the robot's forward speed has reached this",
+    )
+    lateral_limit: float = _p(0.5, "m", "paper", "trial ends when the CoM deviates this sideways")
+    tip_limit: float = _p(0.8, "rad", "assumed, 46°", "trial fails past this roll or pitch")
+    max_trial_time: float = _p(60.0, "s", "assumed", "trial ends after this")
+
+
+PARAMETER_CLASSES: tuple[type, ...] = (RobotParams, ControlParams, LearnerParams)
+
+
+def parameter_table_markdown(classes: tuple[type, ...] | None = None) -> str:
+    """The table of every parameter, as Markdown (value, unit, source, meaning)."""
+    if classes is None:
+        from wheelleg_mjx.model import scenes  # the scene specs hold the track dimensions
+
+        classes = PARAMETER_CLASSES + scenes.SPEC_CLASSES
+    lines = [
+        "# Parameters",
+        "",
+        "Generated by `python -m wheelleg_mjx.params` from `wheelleg_mjx/params.py` and the",
+        "scene specs in `wheelleg_mjx/model/scenes.py`; do not edit by hand.",
+        "",
+    ]
+    for cls in classes:
+        lines += [f"## {cls.__name__}", "", (cls.__doc__ or "").strip().splitlines()[0], ""]
+        lines += ["| name | value | unit | source | meaning |", "|---|---|---|---|---|"]
+        for f in dataclasses.fields(cls):
+            md = f.metadata
+            value = f.default
+            if isinstance(value, float):
+                value = f"{value:g}"
+            lines.append(
+                f"| `{f.name}` | {value} | {md.get('unit', '')} | {md.get('source', '')} "
+                f"| {md.get('doc', '')} |"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def deg(x: float) -> float:
+    """Degrees to radians (scene specs take degrees, as the paper quotes them)."""
+    return x * math.pi / 180.0
+
+
+if __name__ == "__main__":
+    sys.stdout.write(parameter_table_markdown())
