@@ -64,15 +64,14 @@ class RobotParams:
         "of wheel travel over the θ_b range",
         "L_b, upper segment from hip to knee",
     )
-    chassis_half_mass: float = _p(
-        3.0,
-        "kg",
-        "assumed, because batteries, motors and electronics sit on the chassis",
-        "mass of each chassis half (front, rear)",
-    )
     upper_mass: float = _p(0.3, "kg", "assumed, a light aluminium lever", "upper segment")
-    lower_mass: float = _p(0.3, "kg", "assumed, a light aluminium link", "lower segment")
-    wheel_mass: float = _p(0.4, "kg", "assumed, wheel and hub motor", "wheel")
+    lower_mass: float = _p(0.2, "kg", "assumed, a light aluminium link", "lower segment")
+    wheel_mass: float = _p(
+        0.3,
+        "kg",
+        "assumed, a light wheel with a small geared hub motor",
+        "wheel",
+    )
     chassis_half_length: float = _p(
         0.24,
         "m",
@@ -117,6 +116,12 @@ class RobotParams:
         "|θ_m| limit of the SEA motor pulley",
     )
     motor_speed: float = _p(6.0, "rad/s", "assumed, a geared DC motor", "SEA motor speed limit")
+    hip_torque: float = _p(
+        10.0,
+        "N·m",
+        "assumed, 70 N at the wheel, three times a static wheel load",
+        "largest SEA torque the controller asks for",
+    )
     joint_damping: float = _p(
         0.05,
         "N·m·s/rad",
@@ -135,7 +140,12 @@ class RobotParams:
         "assumed, because more than μ·m·g·R/4 ≈ 0.9 N·m only spins the wheel",
         "wheel motor torque limit",
     )
-    wheel_gain: float = _p(2.0, "N·m·s/rad", "assumed", "wheel velocity servo gain")
+    wheel_gain: float = _p(
+        10.0,
+        "N·m·s/rad",
+        "assumed, a stiff speed loop that saturates when the wheel stalls",
+        "wheel velocity servo gain",
+    )
     wheel_armature: float = _p(
         0.005,
         "kg·m²",
@@ -153,6 +163,11 @@ class RobotParams:
         "constraint solver",
     )
     ls_iterations: int = _p(8, "-", "assumed", "line-search iterations of the solver")
+
+    @property
+    def chassis_half_mass(self) -> float:
+        """Mass of each chassis half: what the total leaves after the four legs."""
+        return (self.total_mass - 4 * (self.upper_mass + self.lower_mass + self.wheel_mass)) / 2
 
     @property
     def sea_stiffness(self) -> float:
@@ -200,9 +215,10 @@ class ControlParams:
         "motor speed per rad of motor-angle error in the SEA torque loop",
     )
     torque_margin: float = _p(
-        0.3,
+        0.02,
         "N·m",
-        "assumed, ≈2 N of wheel load",
+        "assumed: just positive, as the paper asks (≈0.15 N of wheel load); 0.15 N·m already "
+        "keeps a relieved wheel from climbing a wheel-diameter step",
         "least hip torque kept by actions 2-3",
     )
     bend_pitch: float = _p(

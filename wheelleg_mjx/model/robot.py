@@ -55,15 +55,18 @@ def start_height(p: RobotParams) -> float:
     return p.wheel_radius + p.leg_height
 
 
-def static_hip_torque(p: RobotParams) -> float:
-    """Hip torque that holds the robot at rest on flat ground with θ_b = 0, from the mass split.
+def carried_mass(p: RobotParams) -> float:
+    """Mass each hip holds up at its lever's end, at rest on flat ground.
 
-    Each wheel carries a quarter of the weight; the hip holds that load at the lever L_b, less
-    the weight of the leg parts the lever carries itself (lower segment and wheel at L_b, upper
-    segment at L_b / 2).
+    Each wheel carries a quarter of the weight; the lower segment and wheel stand on the ground
+    directly, and half the upper segment's weight rests on its own hinge.
     """
-    carried = p.total_mass / 4 - p.lower_mass - p.wheel_mass - p.upper_mass / 2
-    return GRAVITY * p.upper_length * carried
+    return p.total_mass / 4 - p.lower_mass - p.wheel_mass - p.upper_mass / 2
+
+
+def static_hip_torque(p: RobotParams) -> float:
+    """Hip torque that holds the robot at rest on flat ground with θ_b = 0."""
+    return GRAVITY * p.upper_length * carried_mass(p)
 
 
 def home_motor_angle(p: RobotParams) -> float:

@@ -270,7 +270,7 @@ def scene_xml(spec: Any, p: RobotParams | None = None) -> str:
   <option timestep="{p.timestep}" integrator="implicitfast" cone="pyramidal"
           iterations="{p.solver_iterations}" ls_iterations="{p.ls_iterations}"/>
   <default>
-    <geom friction="{p.friction} 0.005 0.0001"/>
+    <geom friction="{p.friction} 0.005 0.0001" solref="0.005 1"/>
   </default>
   <visual>
     <global offwidth="960" offheight="540"/>
