@@ -280,6 +280,12 @@ class LearnerParams:
     lateral_limit: float = _p(0.5, "m", "paper", "trial ends when the CoM deviates this sideways")
     tip_limit: float = _p(0.8, "rad", "assumed, 46°", "trial fails past this roll or pitch")
     max_trial_time: float = _p(60.0, "s", "assumed", "trial ends after this")
+    force_filter: float = _p(
+        0.05,
+        "s",
+        "assumed, removes the SEA's oscillation, keeps the 300 ms decisions current",
+        "time constant of the low-pass filter on the eq. (1) forces of the state",
+    )
 
 
 PARAMETER_CLASSES: tuple[type, ...] = (RobotParams, ControlParams, LearnerParams)

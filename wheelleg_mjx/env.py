@@ -1,0 +1,245 @@
+"""The learning environment: one robot on the training track, one 300 ms decision at a time.
+
+Paper sections IV-A and IV-C. Written for one robot; the trainer vmaps it over the batch once.
+The per-physics-step body :func:`control_step` (sensing, eq. (1) filtering, the controller, the
+eq. (4) reward) is shared by the MJX rollout here and the serial C-MuJoCo loop in
+:mod:`wheelleg_mjx.serial`, so both run the same equations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from wheelleg_mjx import controller as ctl
+from wheelleg_mjx.model import scenes
+from wheelleg_mjx.params import ControlParams, LearnerParams, RobotParams
+
+# Trial outcomes (EnvState.outcome).
+RUNNING, SUCCESS, LATERAL, TIPPED, TIMEOUT, BLOWUP = range(6)
+OUTCOME_NAMES = ("running", "success", "lateral", "tipped", "timeout", "blowup")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines the environment (static: it is baked into the compiled program)."""
+
+    robot: RobotParams = RobotParams()
+    control: ControlParams = ControlParams()
+    learner: LearnerParams = LearnerParams()
+    track: scenes.TrainingSpec = scenes.TrainingSpec()
+    yaw_max: float = 15.0  # deg; each trial draws its step yaw in [0, yaw_max] (paper IV-C)
+
+    def __post_init__(self):
+        if not (math.isfinite(self.yaw_max) and 0 <= self.yaw_max <= 90):
+            raise ValueError(f"yaw range must lie in [0, 90] degrees, got [0, {self.yaw_max}]")
+        if not self.learner.max_trial_time >= self.learner.decision_period:
+            raise ValueError("max trial time must be at least one decision period")
+
+    @property
+    def physics_steps_per_decision(self) -> int:
+        return int(round(self.learner.decision_period / self.robot.timestep))
+
+    @property
+    def decisions_per_trial(self) -> int:
+        return int(math.ceil(self.learner.max_trial_time / self.learner.decision_period - 1e-9))
+
+
+class StepCarry(NamedTuple):
+    """What one physics step hands to the next inside a decision."""
+
+    ctrl_state: ctl.ControllerState
+    fx: jax.Array  # [4] eq. (1) forces, low-pass filtered (N)
+    wheel_pos: jax.Array  # [4, 3] wheel centres at the previous step (m)
+    reward_sum: jax.Array  # [] sum of eq. (4) over the decision's steps
+
+
+class EnvState(NamedTuple):
+    """One robot's trial."""
+
+    data: mjx.Data
+    carry: StepCarry
+    yaw: jax.Array  # [] step yaw of this trial (deg)
+    time: jax.Array  # [] seconds since the trial started
+    learning: jax.Array  # [] bool: the robot has reached the start speed (IV-C)
+    outcome: jax.Array  # [] int32: RUNNING until the trial ends
+
+
+class Decision(NamedTuple):
+    """What one decision period returns to the learner."""
+
+    reward: jax.Array  # [] eq. (4) averaged over the period
+    fx: jax.Array  # [4] filtered forces at the end of the period
+    beta: jax.Array  # [] pivot angle at the end of the period
+    terminal: jax.Array  # [] bool: ended by success or failure (a time-out is not terminal)
+
+
+@dataclasses.dataclass(frozen=True)
+class Env:
+    """The compiled training track and the robot's addresses in it."""
+
+    config: EnvConfig
+    mj_model: mujoco.MjModel = dataclasses.field(repr=False, hash=False, compare=False)
+    mx: Any = dataclasses.field(repr=False, hash=False, compare=False)
+    ix: ctl.RobotIndex = dataclasses.field(hash=False, compare=False)
+    step_geom: int = 0
+    home_qpos: np.ndarray = dataclasses.field(repr=False, hash=False, compare=False, default=None)
+    home_act: np.ndarray = dataclasses.field(repr=False, hash=False, compare=False, default=None)
+
+
+def make_env(config: EnvConfig | None = None) -> Env:
+    """Compile the training track for C MuJoCo and MJX."""
+    config = config or EnvConfig()
+    m = mujoco.MjModel.from_xml_string(scenes.scene_xml(config.track, config.robot))
+    key = m.key("home")
+    return Env(
+        config=config,
+        mj_model=m,
+        mx=mjx.put_model(m),
+        ix=ctl.RobotIndex.from_model(m),
+        step_geom=int(m.geom(scenes.STEP_GEOM).id),
+        home_qpos=np.array(key.qpos),
+        home_act=np.array(key.act),
+    )
+
+
+def reward_rate(fx: jax.Array, wheel_vel: jax.Array) -> jax.Array:
+    """Eq. (4) at one instant: R = sign(v_x)·v_x² + max(0, v_z)², in m²/s².
+
+    v_x, v_z are the world-frame forward and vertical velocities of the wheel with the largest
+    horizontal force opposing the desired velocity (the most negative f_x), re-elected at every
+    step. fx ``[4]``, wheel_vel ``[4, 3]``.
+    """
+    v = wheel_vel[jnp.argmin(fx)]
+    return jnp.sign(v[0]) * v[0] ** 2 + jnp.maximum(0.0, v[2]) ** 2
+
+
+def init_step_carry(wheel_pos: jax.Array) -> StepCarry:
+    return StepCarry(
+        ctrl_state=ctl.init_controller_state(),
+        fx=jnp.zeros(4, jnp.float32),
+        wheel_pos=jnp.asarray(wheel_pos, jnp.float32),
+        reward_sum=jnp.zeros((), jnp.float32),
+    )
+
+
+def control_step(
+    config: EnvConfig,
+    ix: ctl.RobotIndex,
+    carry: StepCarry,
+    qpos: jax.Array,
+    qvel: jax.Array,
+    act: jax.Array,
+    wheel_pos: jax.Array,
+    action: jax.Array,
+) -> tuple[jax.Array, StepCarry]:
+    """One millisecond: sense, filter eq. (1), score eq. (4), and command the actuators."""
+    dt = config.robot.timestep
+    s = ctl.sense(ix, qpos, qvel, act)
+    blend = dt / (config.learner.force_filter + dt)
+    fx = carry.fx + blend * (ctl.horizontal_forces(config.robot, s) - carry.fx)
+    wheel_pos = jnp.asarray(wheel_pos, jnp.float32)
+    reward = reward_rate(fx, (wheel_pos - carry.wheel_pos) / dt)
+    ctrl, ctrl_state = ctl.control(config.control, config.robot, ix, s, carry.ctrl_state, action)
+    return ctrl, StepCarry(ctrl_state, fx, wheel_pos, carry.reward_sum + reward)
+
+
+def step_model(env: Env, yaw: jax.Array) -> Any:
+    """The MJX model of the track with the step turned by ``yaw`` degrees (traced)."""
+    t = env.config.track
+    yaw = -yaw if t.mirror else yaw
+    pos, quat = scenes.step_pose(
+        yaw, t.height, t.step_distance, t.step_depth, env.config.robot, xp=jnp
+    )
+    return env.mx.replace(
+        geom_pos=env.mx.geom_pos.at[env.step_geom].set(pos),
+        geom_quat=env.mx.geom_quat.at[env.step_geom].set(quat),
+    )
+
+
+def reset(env: Env, yaw: jax.Array) -> EnvState:
+    """A new trial: the robot at its home pose, at rest, before a step turned by ``yaw``."""
+    mx = step_model(env, yaw)
+    data = mjx.make_data(mx).replace(
+        qpos=jnp.asarray(env.home_qpos, jnp.float32), act=jnp.asarray(env.home_act, jnp.float32)
+    )
+    data = mjx.forward(mx, data)
+    wheels = data.xpos[np.array(env.ix.wheel_body)]
+    return EnvState(
+        data=data,
+        carry=init_step_carry(wheels),
+        yaw=jnp.asarray(yaw, jnp.float32),
+        time=jnp.zeros((), jnp.float32),
+        learning=jnp.zeros((), bool),
+        outcome=jnp.asarray(RUNNING, jnp.int32),
+    )
+
+
+def _wheels_on_step(env: Env, yaw: jax.Array, wheel_pos: jax.Array) -> jax.Array:
+    """[] bool: all four wheel centres are past the step's near face and above its top."""
+    t, p = env.config.track, env.config.robot
+    yaw = jnp.deg2rad(-yaw if t.mirror else yaw)
+    normal = jnp.stack([jnp.cos(yaw), jnp.sin(yaw)])
+    past = (wheel_pos[:, :2] - jnp.array([p.wheelbase / 2 + t.step_distance, 0.0])) @ normal
+    above = wheel_pos[:, 2] > t.height + 0.5 * p.wheel_radius
+    return jnp.all((past > 0.0) & above)
+
+
+def trial_outcome(env: Env, state: EnvState) -> jax.Array:
+    """[] int32: how the trial stands at the end of a decision (IV-C, plus tip-over and blow-up)."""
+    d, lp = state.data, env.config.learner
+    finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
+    absurd = (jnp.max(jnp.abs(d.qvel)) > 1e3) | (jnp.max(jnp.abs(d.qpos[:3])) > 1e2)
+    s = ctl.sense(env.ix, d.qpos, d.qvel, d.act)
+    tipped = (jnp.abs(s.roll) > lp.tip_limit) | (jnp.abs(s.pitch) > lp.tip_limit)
+    wheels = d.xpos[np.array(env.ix.wheel_body)]
+    outcome = jnp.where(state.time >= lp.max_trial_time - 1e-6, TIMEOUT, RUNNING)
+    outcome = jnp.where(jnp.abs(d.qpos[1]) > lp.lateral_limit, LATERAL, outcome)
+    outcome = jnp.where(_wheels_on_step(env, state.yaw, wheels), SUCCESS, outcome)
+    outcome = jnp.where(tipped, TIPPED, outcome)
+    outcome = jnp.where(finite & ~absurd, outcome, BLOWUP)
+    return jnp.where(state.outcome == RUNNING, outcome, state.outcome).astype(jnp.int32)
+
+
+def decide(env: Env, state: EnvState, action: jax.Array) -> tuple[EnvState, Decision]:
+    """Hold ``action`` (physical id) for one decision period of 1 ms physics steps (IV-A)."""
+    cfg = env.config
+    mx = step_model(env, state.yaw)
+    wheel_ids = np.array(env.ix.wheel_body)
+
+    def physics_step(c: tuple[mjx.Data, StepCarry], _):
+        d, carry = c
+        ctrl, carry = control_step(
+            cfg, env.ix, carry, d.qpos, d.qvel, d.act, d.xpos[wheel_ids], action
+        )
+        return (mjx.step(mx, d.replace(ctrl=ctrl)), carry), None
+
+    carry0 = state.carry._replace(reward_sum=jnp.zeros((), jnp.float32))
+    (data, carry), _ = jax.lax.scan(
+        physics_step, (state.data, carry0), None, length=cfg.physics_steps_per_decision
+    )
+    speed = data.qvel[0]  # forward velocity of the chassis (world x)
+    state = state._replace(
+        data=data,
+        carry=carry,
+        time=state.time + cfg.learner.decision_period,
+        learning=state.learning | (speed >= cfg.learner.start_speed),
+    )
+    outcome = trial_outcome(env, state)
+    ended = (state.outcome == RUNNING) & (outcome != RUNNING)
+    terminal = ended & (outcome != TIMEOUT)
+    state = state._replace(outcome=outcome)
+    out = Decision(
+        reward=carry.reward_sum / cfg.physics_steps_per_decision,
+        fx=carry.fx,
+        beta=data.qpos[env.ix.pivot_q],
+        terminal=terminal,
+    )
+    return state, out
