@@ -275,17 +275,6 @@ def kernel_vector(g: jax.Array) -> jax.Array:
     return u / jnp.linalg.norm(u)
 
 
-def modulate(tau: jax.Array, u: jax.Array, margin: float) -> jax.Array:
-    """τ' = τ + λ u with the largest λ ≥ 0 keeping every τ'_i ≥ margin (III-B), ``[4]``.
-
-    w = Gτ is unchanged since Gu = 0; the least-loaded leg of the relieved pair ends at the
-    margin. Where a torque is already below the margin, λ = 0.
-    """
-    room = jnp.where(u < 0, (tau - margin) / jnp.where(u < 0, -u, 1.0), jnp.inf)
-    lam = jnp.maximum(jnp.min(room), 0.0)
-    return tau + jnp.where(jnp.isfinite(lam), lam, 0.0) * u
-
-
 def posture_wrench(
     cp: ControlParams, rp: RobotParams, s: Sensors, roll_ref: jax.Array, pitch_ref: jax.Array
 ) -> jax.Array:
@@ -305,23 +294,66 @@ def posture_wrench(
     )
 
 
+def _largest_step(base: jax.Array, direction: jax.Array, floor: jax.Array) -> jax.Array:
+    """Largest λ ≥ 0 with base + λ·direction ≥ floor element-wise (inf if unbounded)."""
+    room = jnp.where(
+        direction < 0, (base - floor) / jnp.where(direction < 0, -direction, 1.0), jnp.inf
+    )
+    return jnp.maximum(jnp.min(room), 0.0)
+
+
+def modulate(tau: jax.Array, u: jax.Array, margin: float) -> jax.Array:
+    """τ' = τ + λ u with the largest λ ≥ 0 keeping every τ'_i ≥ margin (III-B), ``[4]``.
+
+    w = Gτ is unchanged since Gu = 0; the least-loaded leg of the relieved pair ends at the
+    margin. Where a torque is already below the margin, λ = 0.
+    """
+    lam = _largest_step(tau, u, jnp.full_like(tau, margin))
+    return tau + jnp.where(jnp.isfinite(lam), lam, 0.0) * u
+
+
+def shift_com(
+    cp: ControlParams,
+    rp: RobotParams,
+    s: Sensors,
+    g: jax.Array,
+    freed: jax.Array,
+    roll_ref: jax.Array,
+    pitch_ref: jax.Array,
+) -> jax.Array:
+    """τ ``[4]`` of actions 4/5 (III-C): three legs regulate a bent posture, the freed one rests.
+
+    The freed leg's column of G is zeroed, so τ = (G·keep)⁺ w gives it no torque. A support leg
+    cannot pull its wheel down, so the bend is taken only as far as every support torque stays
+    at least the margin: τ = τ_level + s (τ_bend − τ_level) with the largest s in [0, 1]; if even
+    the level posture asks a support leg to pull, its torque is held at the margin.
+    """
+    keep = 1.0 - freed
+    pinv = pseudo_inverse(g * keep)
+    tau_level = pinv @ posture_wrench(cp, rp, s, jnp.zeros(()), jnp.zeros(()))
+    tau_bend = pinv @ posture_wrench(cp, rp, s, roll_ref, pitch_ref)
+    floor = jnp.where(keep > 0, cp.torque_margin, -jnp.inf)
+    frac = jnp.minimum(_largest_step(tau_level, tau_bend - tau_level, floor), 1.0)
+    tau = tau_level + frac * (tau_bend - tau_level)
+    return jnp.where(keep > 0, jnp.maximum(tau, cp.torque_margin), 0.0)
+
+
 def hip_torques(cp: ControlParams, rp: RobotParams, s: Sensors, action: jax.Array) -> jax.Array:
     """Desired SEA torques τ ``[4]`` for ``action`` (sections III-A to III-C)."""
-    free_rl, free_rr = action == FREE_RL, action == FREE_RR
-    bend = free_rl | free_rr
-    roll_ref = jnp.where(free_rl, cp.bend_roll, 0.0) - jnp.where(free_rr, cp.bend_roll, 0.0)
-    pitch_ref = jnp.where(bend, cp.bend_pitch, 0.0)
-    w = posture_wrench(cp, rp, s, roll_ref, pitch_ref)
     g = wrench_matrix(rp, s)
-    # Actions 4/5: the freed leg's column of G is zeroed, the other three regulate the posture.
-    keep = (
-        jnp.ones(4).at[2].set(jnp.where(free_rl, 0.0, 1.0)).at[3].set(jnp.where(free_rr, 0.0, 1.0))
-    )
-    tau = pseudo_inverse(g * keep) @ w
-    u = kernel_vector(g)
+    level = pseudo_inverse(g) @ posture_wrench(cp, rp, s, jnp.zeros(()), jnp.zeros(()))
+    # Actions 2/3: move τ along ker(G) towards the relieved diagonal.
     sign = jnp.where(action == RELIEVE_FR_RL, 1.0, -1.0)
-    modulated = modulate(tau, sign * u, cp.torque_margin)
-    tau = jnp.where((action == RELIEVE_FR_RL) | (action == RELIEVE_FL_RR), modulated, tau)
+    modulated = modulate(level, sign * kernel_vector(g), cp.torque_margin)
+    # Actions 4/5: bend forward and away from the freed rear leg, posture on three legs.
+    free_rl, free_rr = action == FREE_RL, action == FREE_RR
+    freed = (
+        jnp.zeros(4).at[2].set(jnp.where(free_rl, 1.0, 0.0)).at[3].set(jnp.where(free_rr, 1.0, 0.0))
+    )
+    roll_ref = jnp.where(free_rl, cp.bend_roll, 0.0) - jnp.where(free_rr, cp.bend_roll, 0.0)
+    shifted = shift_com(cp, rp, s, g, freed, roll_ref, jnp.asarray(cp.bend_pitch))
+    tau = jnp.where((action == RELIEVE_FR_RL) | (action == RELIEVE_FL_RR), modulated, level)
+    tau = jnp.where(free_rl | free_rr, shifted, tau)
     return jnp.clip(tau, -rp.hip_torque, rp.hip_torque)
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import pathlib
@@ -112,6 +113,7 @@ class Trainer(NamedTuple):
     grid: nrbf.Grid
     optimizer: Any
     rollout: Any  # (ts, states, temperature, learn) -> (ts, states, metrics), one round
+    reset: Any  # (yaws [B]) -> batched EnvState at the start of a trial
     run_rounds: Any  # (ts, temperature, learn, evaluate) -> (ts, metrics [rounds_per_call])
 
 
@@ -138,7 +140,19 @@ def _park(env: E.Env, state: E.EnvState, home: E.EnvState) -> E.EnvState:
 
 
 def make_trainer(config: TrainConfig) -> Trainer:
-    """Build the environment, the NRBF grid, the optimizer and the jitted round functions."""
+    """Build the environment, the NRBF grid, the optimizer and the jitted round functions.
+
+    Trainers are cached by what shapes the program (environment, batch, rounds per call), so
+    runs that differ only in their length, seed or output folder share one compilation.
+    """
+    return _make_trainer(config.env, config.num_envs, config.rounds_per_call)._replace(
+        config=config
+    )
+
+
+@functools.lru_cache(maxsize=4)
+def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) -> Trainer:
+    config = TrainConfig(env=env_config, num_envs=num_envs, rounds_per_call=rounds_per_call)
     env = E.make_env(config.env)
     lp = env.config.learner
     grid = nrbf.make_grid(lp.force_scale)
@@ -236,11 +250,23 @@ def make_trainer(config: TrainConfig) -> Trainer:
         grid=grid,
         optimizer=optimizer,
         rollout=jax.jit(rollout),
+        reset=jax.jit(jax.vmap(functools.partial(E.reset, env))),
         run_rounds=jax.jit(run_rounds),
     )
 
 
 # ----------------------------------------------------------------------------- the run loop
+
+_COMPILED: dict[int, Any] = {}
+
+
+def compiled_rounds(trainer: Trainer, ts: TrainState) -> Any:
+    """``trainer.run_rounds`` compiled ahead of time, once per program, so that compile time
+    is measured apart from run time."""
+    k = id(trainer.run_rounds)
+    if k not in _COMPILED:
+        _COMPILED[k] = trainer.run_rounds.lower(ts, jnp.float32(0.0), True, False).compile()
+    return _COMPILED[k]
 
 
 class UsageError(Exception):
@@ -327,7 +353,7 @@ def train(config: TrainConfig, out: pathlib.Path, resume: bool = False, log=prin
     temperature = jnp.float32(lp.temperature)
 
     t0 = time.perf_counter()
-    compiled = trainer.run_rounds.lower(ts, temperature, True, False).compile()
+    compiled = compiled_rounds(trainer, ts)
     log(
         f"compiled the training round in {time.perf_counter() - t0:.1f} s "
         f"({config.num_envs} robots on {jax.devices()[0].platform})"

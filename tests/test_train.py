@@ -1,0 +1,166 @@
+"""The trainer: a tiny CPU run, resume equals uninterrupted, blow-up isolation, the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wheelleg_mjx import env as E
+from wheelleg_mjx import train as T
+from wheelleg_mjx.policy import load_policy
+
+# Three 300 ms decisions per trial, two robots: the smallest run that exercises learning.
+LEARNER = dataclasses.replace(E.EnvConfig().learner, max_trial_time=0.9)
+ENV = dataclasses.replace(E.EnvConfig(), learner=LEARNER)
+CONFIG = T.TrainConfig(env=ENV, num_envs=2, trials=4, seed=3)
+
+
+def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "wheelleg_mjx.train", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    """Two rounds of two robots, uninterrupted."""
+    out = tmp_path_factory.mktemp("full")
+    ts = T.train(CONFIG, out, log=lambda *_: None)
+    return out, ts
+
+
+def test_tiny_run_learns_and_writes_every_output(full_run):
+    out, ts = full_run
+    assert int(ts.trials_done) == 4 and int(ts.round) == 2
+    w = np.asarray(ts.weights)
+    assert np.all(np.isfinite(w)) and np.abs(w).max() > 0, "the weights never changed"
+    config = json.loads((out / T.CONFIG_FILE).read_text())
+    assert T.TrainConfig.from_json(config) == CONFIG
+    rows = [json.loads(line) for line in (out / T.METRICS_FILE).read_text().splitlines()]
+    assert [r["kind"] for r in rows] == ["train", "train", "eval"]
+    for key in ("trials", "successes", "mean_reward", "alpha", "action_usage", "steps_per_s"):
+        assert key in rows[0]
+    assert len(rows[0]["action_usage"]) == 7
+    assert rows[1]["alpha"] == pytest.approx(0.5 * 0.997**4, rel=1e-5)
+    assert (out / T.CHECKPOINT_DIR).is_dir()
+    policy = load_policy(out / "policy.npz")
+    np.testing.assert_allclose(policy.weights, w, rtol=1e-6)
+
+
+def test_resume_equals_uninterrupted(full_run, tmp_path):
+    _, uninterrupted = full_run
+    half = dataclasses.replace(CONFIG, trials=2)
+    T.train(half, tmp_path, log=lambda *_: None)
+    resumed = T.train(CONFIG, tmp_path, resume=True, log=lambda *_: None)
+    assert int(resumed.round) == 2
+    for field in ("weights", "trials_done", "key"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(resumed, field)),
+            np.asarray(getattr(uninterrupted, field)),
+            err_msg=field,
+        )
+
+
+def test_a_blown_up_robot_does_not_poison_the_shared_weights():
+    """NaN in one robot: its trial fails, its increments are masked, the others are untouched."""
+    trainer = T.make_trainer(CONFIG)
+    ts = T.init_train_state(trainer, 0)
+    ts = ts._replace(weights=jnp.full_like(ts.weights, 0.01))
+    states = trainer.reset(jnp.array([2.0, 9.0]))
+    states = states._replace(learning=jnp.ones(2, bool))  # learn from the first decision on
+    qvel = states.data.qvel
+    poisoned = states._replace(data=states.data.replace(qvel=qvel.at[0].set(jnp.nan)))
+    # The clean reference: robot 0 takes no part (its trial counts as already over).
+    parked = states._replace(outcome=states.outcome.at[0].set(E.TIMEOUT))
+    t = jnp.float32(0.01)
+    ts_bad, st_bad, m_bad = trainer.rollout(ts, poisoned, t, True)
+    ts_ref, st_ref, _ = trainer.rollout(ts, parked, t, True)
+    assert np.all(np.isfinite(np.asarray(ts_bad.weights)))
+    assert int(m_bad.outcomes[E.BLOWUP]) == 1
+    assert int(st_bad.outcome[0]) == E.BLOWUP
+    # Robot 1 changes the weights the same way in both runs; the only difference is that the
+    # blown-up trial counts as a completed trial, so later steps use α·0.997 (a 0.3% change).
+    inc_bad = np.asarray(ts_bad.weights - ts.weights)
+    inc_ref = np.asarray(ts_ref.weights - ts.weights)
+    assert np.abs(inc_ref).max() > 0
+    np.testing.assert_allclose(inc_bad, inc_ref, rtol=4e-3, atol=1e-9)
+    np.testing.assert_array_equal(
+        np.asarray(st_bad.data.qpos[1]), np.asarray(st_ref.data.qpos[1]), err_msg="qpos"
+    )
+    assert int(m_bad.updates) > 0, "robot 1 never updated the weights"
+
+
+def test_cli_runs_end_to_end(tmp_path):
+    out = tmp_path / "run"
+    r = run_cli("--num-envs", "2", "--trials", "2", "--max-trial-time", "0.6", "--out", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "[round 1/1]" in r.stdout
+    for name in (T.CONFIG_FILE, T.METRICS_FILE, "policy.npz", T.CHECKPOINT_DIR):
+        assert (out / name).exists(), name
+
+
+def test_help_explains_every_flag():
+    r = run_cli("--help")
+    assert r.returncode == 0
+    for flag in (
+        "--num-envs",
+        "--trials",
+        "--seed",
+        "--out",
+        "--resume",
+        "--temperature",
+        "--max-trial-time",
+        "--yaw-max",
+    ):
+        assert flag in r.stdout
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--num-envs", "0"], "--num-envs must be a positive integer"),
+        (["--trials", "-5"], "--trials must be a positive integer"),
+        (["--yaw-max", "120"], "--yaw-max must lie in [0, 90]"),
+        (["--temperature", "-1"], "--temperature must be >= 0"),
+        (["--max-trial-time", "0"], "--max-trial-time must be in"),
+    ],
+)
+def test_bad_flags_give_one_line_and_exit_2(args, message):
+    r = run_cli(*args, timeout=120)
+    assert r.returncode == 2
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_out_that_is_a_file_is_refused(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    r = run_cli("--out", str(f), timeout=120)
+    assert r.returncode == 2 and "is a file" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_resume_without_checkpoint_is_refused(tmp_path):
+    r = run_cli("--resume", str(tmp_path), timeout=120)
+    assert r.returncode == 2 and "--resume" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_resume_of_a_corrupt_checkpoint_is_refused(full_run, tmp_path):
+    src, _ = full_run
+    dst = tmp_path / "corrupt"
+    subprocess.run(["cp", "-r", str(src), str(dst)], check=True)
+    for f in pathlib.Path(dst / T.CHECKPOINT_DIR).rglob("*"):
+        if f.is_file():
+            f.write_bytes(b"\x00garbage")
+    r = run_cli("--resume", str(dst), timeout=300)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "cannot read the checkpoint" in r.stderr and "Traceback" not in r.stderr

@@ -1,0 +1,249 @@
+"""Scripted proof of the controller: action 0 alone against a hand-written eq. (1) rule."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from wheelleg_mjx import controller as ctl
+from wheelleg_mjx.model import load_scene
+from wheelleg_mjx.params import RobotParams
+from wheelleg_mjx.serial import SerialRobot, StepInfo
+
+RP = RobotParams()
+BLOCK_FAR = RP.wheelbase / 2 + 1.0 + 0.05  # m, far face of the training block (front + 1 m + 5 cm)
+BLOCK_CLEAR = BLOCK_FAR + RP.wheel_radius  # m, a wheel centre past this has left the block
+STEP_NEAR = RP.wheelbase / 2 + 3.0  # m, where the step's near face crosses the centreline
+STEP_TOP = 0.15  # m, step height
+THRESHOLD = 4.0  # N, |f_x| above which the rule sees a wheel as held back
+MAX_SECONDS = 600.0
+
+Policy = Callable[[StepInfo | None, SerialRobot], int]
+
+
+def advance_only(info: StepInfo | None, robot: SerialRobot) -> int:
+    """Action 0 at every decision."""
+    return ctl.ADVANCE
+
+
+def force_rule(info: StepInfo | None, robot: SerialRobot) -> int:
+    """A hand-written rule on the filtered eq. (1) forces (threshold ``THRESHOLD`` N)."""
+    if info is None:
+        return ctl.ADVANCE
+    fx = info.fx
+    lo = int(np.argmin(fx))
+    if fx[lo] > -THRESHOLD:
+        return ctl.ADVANCE
+    if lo < 2:  # a front wheel is held back
+        if fx[0] < -THRESHOLD and fx[1] < -THRESHOLD and abs(info.beta) < 0.35:
+            return ctl.PIVOT_LEFT
+        return ctl.RELIEVE_FR_RL if lo == 1 else ctl.RELIEVE_FL_RR
+    return ctl.FREE_RL if lo == 2 else ctl.FREE_RR
+
+
+POLICIES: dict[str, Policy] = {"action 0 only": advance_only, "eq. (1) rule": force_rule}
+
+
+def _roll_pitch(qpos: np.ndarray, beta: float) -> tuple[float, float]:
+    """Roll and pitch of the chassis mean frame, as :func:`controller.sense` computes them."""
+    w, x, y, z = qpos[3:7]
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    # rot = R(q) @ Rz(β/2): its row 2 mixes columns 0 and 1 by β/2; column 2 is unchanged
+    c, s = math.cos(beta / 2), math.sin(beta / 2)
+    m20 = r20 * c + r21 * s
+    m21 = -r20 * s + r21 * c
+    pitch = math.asin(max(-1.0, min(1.0, -m20)))
+    roll = math.atan2(m21, r22)
+    return roll, pitch
+
+
+def _on_step(yaw: float) -> Callable[[SerialRobot, dict], None]:
+    normal = np.array([math.cos(math.radians(yaw)), math.sin(math.radians(yaw))])
+
+    def record(robot: SerialRobot, log: dict) -> None:
+        d, ix = robot.d, robot.ix
+        t = d.time
+        roll, pitch = _roll_pitch(d.qpos, float(d.qpos[ix.pivot_q]))
+        log["max_roll"] = max(log["max_roll"], abs(roll))
+        log["max_pitch"] = max(log["max_pitch"], abs(pitch))
+        log["max_y"] = max(log["max_y"], abs(float(d.qpos[1])))
+        log["max_x"] = max(log["max_x"], float(d.qpos[0]))
+        drive, sea = d.actuator_force[list(ix.drive)], d.actuator_force[list(ix.sea)]
+        log["max_drive"] = max(log["max_drive"], float(np.max(np.abs(drive))))
+        log["max_sea"] = max(log["max_sea"], float(np.max(np.abs(sea))))
+        wheels = d.xpos[robot._wheels]
+        milestones = log["milestones"]
+        if "front wheels past block" not in milestones and np.all(wheels[:2, 0] > BLOCK_CLEAR):
+            milestones["front wheels past block"] = t
+        if "rear wheels past block" not in milestones and np.all(wheels[2:, 0] > BLOCK_CLEAR):
+            milestones["rear wheels past block"] = t
+        past = (wheels[:, :2] - np.array([STEP_NEAR, 0.0])) @ normal > 0.0
+        on = past & (wheels[:, 2] > STEP_TOP + 0.5 * RP.wheel_radius)
+        if "first wheel on step" not in milestones and np.any(on):
+            milestones["first wheel on step"] = t
+        if "all wheels on step" not in milestones and np.all(on):
+            milestones["all wheels on step"] = t
+
+    return record
+
+
+MILESTONES = (
+    "front wheels past block",
+    "rear wheels past block",
+    "first wheel on step",
+    "all wheels on step",
+)
+
+
+def run_experiment(
+    policy: Policy | str, seconds: float, yaw: float = 0.0, robot: SerialRobot | None = None
+) -> dict[str, Any]:
+    """Run ``policy`` for ``seconds`` simulated on the training track with the step at ``yaw``.
+
+    ``policy(info, robot) -> action`` is called every decision period (``info`` is None at the
+    first one), or a name of :data:`POLICIES`. A ``robot`` built on the same track may be passed
+    to reuse its compiled step. Returns max x, max |y|, max |roll|, |pitch|, the largest drive
+    and SEA torques, the actions' histogram and the milestone times (s, or None if not reached).
+    """
+    if isinstance(policy, str):
+        policy = POLICIES[policy]
+    robot = robot or SerialRobot(load_scene("training", yaw=yaw))
+    robot.reset()
+    log: dict[str, Any] = dict(
+        max_roll=0.0,
+        max_pitch=0.0,
+        max_y=0.0,
+        max_x=-math.inf,
+        max_drive=0.0,
+        max_sea=0.0,
+        milestones={},
+    )
+    record = _on_step(yaw)
+    counts = np.zeros(7, int)
+    info = None
+    decisions = int(round(seconds / robot.config.learner.decision_period))
+    start = time.perf_counter()
+    for _ in range(decisions):
+        action = int(policy(info, robot))
+        counts[action] += 1
+        info = robot.decide(action, on_step=lambda r: record(r, log))
+    log["wall_s"] = time.perf_counter() - start
+    log["seconds"] = decisions * robot.config.learner.decision_period
+    log["final_x"] = float(robot.d.qpos[0])
+    log["actions"] = counts.tolist()
+    log["milestones"] = {k: log["milestones"].get(k) for k in MILESTONES}
+    return log
+
+
+def _fmt_time(t: float | None) -> str:
+    return "never" if t is None else f"{t:.1f} s"
+
+
+def report(results: dict[str, dict[str, Any]], yaw: float) -> str:
+    """Side-by-side table of the experiments' results and a conclusion drawn from them."""
+    names = list(results)
+    rows = [("simulated time", lambda r: f"{r['seconds']:.1f} s")]
+    rows += [("max chassis x", lambda r: f"{r['max_x']:.2f} m")]
+    rows += [(k, lambda r, k=k: _fmt_time(r["milestones"][k])) for k in MILESTONES]
+    rows += [
+        ("max |y|", lambda r: f"{r['max_y']:.2f} m"),
+        ("max |roll|", lambda r: f"{r['max_roll']:.3f} rad"),
+        ("max |pitch|", lambda r: f"{r['max_pitch']:.3f} rad"),
+        ("max |drive torque|", lambda r: f"{r['max_drive']:.2f} N·m"),
+        ("max |SEA torque|", lambda r: f"{r['max_sea']:.2f} N·m"),
+        ("actions 0..6", lambda r: " ".join(str(c) for c in r["actions"])),
+        ("wall time", lambda r: f"{r['wall_s']:.0f} s"),
+    ]
+    w0 = max(len(r[0]) for r in rows)
+    w = max(16, *(len(n) for n in names))
+    lines = [
+        f"Training track, step yaw {yaw:g} deg; block far face x = {BLOCK_FAR:.3f} m, "
+        f"step at x = {STEP_NEAR:.2f} m",
+        f"{'':<{w0}}  " + "  ".join(f"{n:>{w}}" for n in names),
+    ]
+    lines += [
+        f"{label:<{w0}}  " + "  ".join(f"{fn(results[n]):>{w}}" for n in names)
+        for label, fn in rows
+    ]
+    lines.append("Conclusion: " + conclusion(results))
+    return "\n".join(lines)
+
+
+def conclusion(results: dict[str, dict[str, Any]]) -> str:
+    """One sentence computed from the milestones of the two runs."""
+    (na, a), (nb, b) = list(results.items())[:2]
+    ta = a["milestones"]["rear wheels past block"]
+    tb = b["milestones"]["rear wheels past block"]
+    if ta is None and tb is None:
+        text = "neither run cleared the block"
+    elif tb is not None and (ta is None or tb < ta):
+        text = f"the {nb} cleared the block in {tb:.1f} s, " + (
+            f"{ta / tb:.1f}x faster than {na} ({ta:.1f} s)" if ta else f"{na} never did"
+        )
+    else:
+        text = f"{na} cleared the block first ({ta:.1f} s vs {_fmt_time(tb)})"
+    steps = [n for n, r in results.items() if r["milestones"]["all wheels on step"] is not None]
+    text += "; " + (
+        f"{' and '.join(steps)} got all wheels onto the step"
+        if steps
+        else "neither got all four wheels onto the step"
+    )
+    return text + "."
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and 0.3 <= v <= MAX_SECONDS):
+        raise argparse.ArgumentTypeError(f"must be in [0.3, {MAX_SECONDS:g}] s, got {text}")
+    return v
+
+
+def _yaw(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and 0 <= v <= 90):
+        raise argparse.ArgumentTypeError(f"must be in [0, 90] degrees, got {text}")
+    return v
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, exit 2, no usage dump
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = _Parser(prog="python -m wheelleg_mjx.experiments", description=__doc__)
+    p.add_argument(
+        "--seconds",
+        type=_positive_seconds,
+        default=None,
+        help="simulated seconds of each run (default: 40 for action 0, 25 for the rule)",
+    )
+    p.add_argument("--yaw", type=_yaw, default=0.0, help="step yaw in degrees, [0, 90]")
+    args = p.parse_args(argv)
+    robot = SerialRobot(load_scene("training", yaw=args.yaw))
+    durations = {"action 0 only": 40.0, "eq. (1) rule": 25.0}
+    results = {}
+    for name, default in durations.items():
+        seconds = args.seconds if args.seconds is not None else default
+        results[name] = run_experiment(POLICIES[name], seconds, args.yaw, robot)
+    print(report(results, args.yaw))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
