@@ -22,6 +22,11 @@ from wheelleg_mjx import controller as ctl
 from wheelleg_mjx.model import scenes
 from wheelleg_mjx.params import ControlParams, LearnerParams, RobotParams
 
+# On NVIDIA GPUs JAX computes float32 matrix products in TF32 by default, which is too coarse for
+# the physics (mass-matrix and constraint solves): robots then tip over on the GPU that stay up
+# on the CPU. Full float32 products everywhere the package simulates.
+jax.config.update("jax_default_matmul_precision", "highest")
+
 # Trial outcomes (EnvState.outcome).
 RUNNING, SUCCESS, LATERAL, TIPPED, TIMEOUT, BLOWUP = range(6)
 OUTCOME_NAMES = ("running", "success", "lateral", "tipped", "timeout", "blowup")

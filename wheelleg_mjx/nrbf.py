@@ -171,3 +171,64 @@ def apply_td_update(
     grad = -increment.astype(weights.dtype)
     updates, opt_state = optimizer.update(grad, opt_state, weights)
     return optax.apply_updates(weights, updates), opt_state
+
+
+# ----------------------------------------------------------------------------- the agent
+# The two steps of one decision, for a batch of B robots sharing one Q-function. The MJX
+# trainer (wheelleg_mjx.train) and the serial C-MuJoCo trainer (wheelleg_mjx.serial) both call
+# these, so both learn with the same equations.
+
+
+def select_actions(
+    p: LearnerParams,
+    grid: Grid,
+    weights: jax.Array,
+    fx: jax.Array,
+    beta: jax.Array,
+    learning: jax.Array,
+    key: jax.Array,
+    temperature: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """Choose each robot's next action.
+
+    fx ``[B, 4]`` filtered eq. (1) forces, beta ``[B]``, learning ``[B]`` bool (the robot has
+    reached the start speed; before that it advances). Boltzmann exploration, eq. (6), at
+    ``temperature`` > 0, the greedy policy of eq. (3) at 0. Returns (symmetric-frame action
+    ``[B]``, physical action ``[B]``, symmetric state s ``[B, 4]`` of eq. (7), Q(s) ``[B, 7]``).
+    """
+    s = symmetry.symmetric_state(fx, beta, p.nu, xp=jnp)
+    q = q_values(weights, s, grid)
+    explore = boltzmann_action(key, q, jnp.maximum(temperature, 1e-6))
+    a_sym = jnp.where(temperature > 0, explore, jnp.argmax(q, axis=-1))
+    a_sym = jnp.where(learning, a_sym, 0).astype(jnp.int32)
+    return a_sym, symmetry.physical_action(a_sym, beta, xp=jnp), s, q
+
+
+def q_learning_step(
+    p: LearnerParams,
+    grid: Grid,
+    optimizer: optax.GradientTransformation,
+    weights: jax.Array,
+    opt_state: optax.OptState,
+    trials_done: jax.Array,
+    s: jax.Array,
+    q: jax.Array,
+    a_sym: jax.Array,
+    reward: jax.Array,
+    fx_next: jax.Array,
+    beta_next: jax.Array,
+    terminal: jax.Array,
+    valid: jax.Array,
+) -> tuple[jax.Array, optax.OptState]:
+    """Update the shared weights from B transitions (s, a, R, s'), eqs. (5) and (9).
+
+    s ``[B, 4]`` and q ``[B, 7]`` from :func:`select_actions`, a_sym ``[B]``, reward ``[B]``
+    (eq. 4 averaged over the period), fx_next ``[B, 4]`` and beta_next ``[B]`` at the end of the
+    period, terminal ``[B]`` (success or failure), valid ``[B]`` (which transitions count).
+    α comes from the number of completed trials (optax schedule). Returns (weights, opt_state).
+    """
+    q_next = q_values(weights, symmetry.symmetric_state(fx_next, beta_next, p.nu, xp=jnp), grid)
+    q_sa = jnp.take_along_axis(q, a_sym[:, None], axis=-1)[:, 0]
+    delta = td_error(reward, q_sa, q_next, p.gamma, terminal)  # eq. (5)
+    inc = batched_increment(features(s, grid), a_sym, delta, valid)  # eq. (9), batched rule
+    return apply_td_update(optimizer, opt_state, weights, inc, trials_done, p)

@@ -156,6 +156,14 @@ class RobotParams:
     pivot_kp: float = _p(60.0, "N·m/rad", "assumed", "steering pivot position servo stiffness")
     pivot_kv: float = _p(6.0, "N·m·s/rad", "assumed", "steering pivot servo damping")
     pivot_torque: float = _p(15.0, "N·m", "assumed", "steering pivot torque limit")
+    leg_collisions: bool = _p(
+        False,
+        "-",
+        "assumed: off, because the lower segment ends inside the wheel and cannot "
+        "reach an obstacle edge before the wheel does unless θ_c passes ~0.5 rad; each obstacle "
+        "adds 8 capsule-box pairs, the costliest collisions of a GPU step",
+        "lower legs collide with obstacles",
+    )
     solver_iterations: int = _p(
         8,
         "-",

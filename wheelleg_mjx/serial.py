@@ -93,3 +93,94 @@ class SerialRobot:
                     mujoco.mj_contactForce(self.m, self.d, i, force)
                     out[leg] += force[0]
         return out
+
+
+class SerialTrainer:
+    """The paper's setting: one robot, one trial after another, C MuJoCo on one core.
+
+    Same model, controller (:func:`wheelleg_mjx.env.control_step`), trial rules
+    (:func:`wheelleg_mjx.env.trial_outcome`) and learner (:func:`wheelleg_mjx.nrbf.select_actions`,
+    :func:`wheelleg_mjx.nrbf.q_learning_step`) as the MJX trainer with one environment; only the
+    physics engine and the Python loop around it differ.
+    """
+
+    def __init__(self, config: E.EnvConfig | None = None, seed: int = 0):
+        from wheelleg_mjx import nrbf
+        from wheelleg_mjx.model import scenes
+
+        self.env = E.make_env(config)
+        cfg = self.env.config
+        self.robot = SerialRobot(self.env.mj_model, cfg)
+        lp = cfg.learner
+        self.grid = nrbf.make_grid(lp.force_scale)
+        self.optimizer = nrbf.make_optimizer(lp)
+        self.weights = nrbf.init_weights(self.grid.centres.shape[0])
+        self.opt_state = self.optimizer.init(self.weights)
+        self.trials_done = 0
+        self.key = jax.random.PRNGKey(seed)
+        self.physics_steps = 0
+        self._select = jax.jit(lambda *a: nrbf.select_actions(lp, self.grid, *a))
+        self._learn = jax.jit(lambda *a: nrbf.q_learning_step(lp, self.grid, self.optimizer, *a))
+        self._outcome = jax.jit(lambda state: E.trial_outcome(self.env, state))
+        self._scenes = scenes
+
+    def _set_yaw(self, yaw: float) -> None:
+        t, m = self.env.config.track, self.robot.m
+        pos, quat = self._scenes.step_pose(
+            -yaw if t.mirror else yaw, t.height, t.step_distance, t.step_depth,
+            self.env.config.robot,
+        )
+        m.geom_pos[self.env.step_geom] = pos
+        m.geom_quat[self.env.step_geom] = quat
+
+    def trial(self, temperature: float, yaw: float | None = None) -> dict[str, Any]:
+        """Run one trial (learning as it goes); returns its outcome and reward."""
+        cfg, lp, r = self.env.config, self.env.config.learner, self.robot
+        self.key, k_yaw, k_act = jax.random.split(self.key, 3)
+        if yaw is None:
+            yaw = float(jax.random.uniform(k_yaw, (), minval=0.0, maxval=cfg.yaw_max))
+        self._set_yaw(yaw)
+        r.reset()
+        learning, time_s, outcome, rewards = False, 0.0, E.RUNNING, []
+        for k in range(cfg.decisions_per_trial):
+            beta = r.d.qpos[r.ix.pivot_q]
+            a_sym, a_phys, s, q = self._select(
+                self.weights, r.carry.fx[None], jnp.asarray([beta]), jnp.asarray([learning]),
+                jax.random.fold_in(k_act, k), jnp.float32(temperature),
+            )
+            info = r.decide(int(a_phys[0]))
+            self.physics_steps += cfg.physics_steps_per_decision
+            was_learning = learning
+            time_s += lp.decision_period
+            learning = learning or r.d.qvel[0] >= lp.start_speed
+            d = r.d
+            state = E.EnvState(
+                data=_Arrays(d.qpos, d.qvel, d.act, d.xpos), carry=None, yaw=jnp.float32(yaw),
+                time=jnp.float32(time_s), learning=jnp.asarray(learning),
+                outcome=jnp.int32(E.RUNNING),
+            )
+            outcome = int(self._outcome(state))
+            valid = was_learning and outcome != E.BLOWUP
+            terminal = outcome not in (E.RUNNING, E.TIMEOUT)
+            self.weights, self.opt_state = self._learn(
+                self.weights, self.opt_state, jnp.int32(self.trials_done), s, q, a_sym,
+                jnp.asarray([info.reward], jnp.float32), jnp.asarray(info.fx)[None],
+                jnp.asarray([info.beta], jnp.float32), jnp.asarray([terminal]),
+                jnp.asarray([valid]),
+            )
+            if valid:
+                rewards.append(info.reward)
+            if outcome != E.RUNNING:
+                break
+        self.trials_done += 1
+        return {"outcome": E.OUTCOME_NAMES[outcome if outcome else E.TIMEOUT],
+                "mean_reward": float(np.mean(rewards)) if rewards else 0.0, "yaw": yaw}
+
+
+class _Arrays(NamedTuple):
+    """The fields of a C MjData that the trial rules read, under mjx.Data's names."""
+
+    qpos: Any
+    qvel: Any
+    act: Any
+    xpos: Any

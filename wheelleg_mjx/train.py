@@ -26,9 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
-from wheelleg_mjx import nrbf, symmetry
+from wheelleg_mjx import nrbf
 from wheelleg_mjx.params import LearnerParams
 
 CONFIG_FILE = "config.json"
@@ -160,9 +159,6 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
     b = config.num_envs
     pivot_q = env.ix.pivot_q
 
-    def observe(fx, beta):
-        return symmetry.symmetric_state(fx, beta, lp.nu, xp=jnp)
-
     def rollout(ts: TrainState, states: E.EnvState, temperature, learn):
         """One round from the given robot states: decisions until every trial has ended."""
         home = jax.vmap(E.reset, in_axes=(None, 0))(env, states.yaw)
@@ -171,22 +167,29 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
         def decision(carry, k):
             w, opt_state, trials_done, states, best_x, m = carry
             beta = states.data.qpos[:, pivot_q]
-            s = observe(states.carry.fx, beta)  # [B, 4], eq. (7)
-            q = nrbf.q_values(w, s, grid)  # [B, 7], eq. (8)
-            explore = nrbf.boltzmann_action(
-                jax.random.fold_in(k_act, k), q, jnp.maximum(temperature, 1e-6)
+            k_dec = jax.random.fold_in(k_act, k)
+            a_sym, a_phys, s, q = nrbf.select_actions(
+                lp, grid, w, states.carry.fx, beta, states.learning, k_dec, temperature
             )
-            a_sym = jnp.where(temperature > 0, explore, jnp.argmax(q, axis=-1))
-            a_sym = jnp.where(states.learning, a_sym, ctl.ADVANCE).astype(jnp.int32)
-            a_phys = symmetry.physical_action(a_sym, beta, xp=jnp)
             active = states.outcome == E.RUNNING
             new_states, dec = jax.vmap(E.decide, in_axes=(None, 0, 0))(env, states, a_phys)
-            q_next = nrbf.q_values(w, observe(dec.fx, dec.beta), grid)
-            q_sa = jnp.take_along_axis(q, a_sym[:, None], axis=-1)[:, 0]
-            delta = nrbf.td_error(dec.reward, q_sa, q_next, lp.gamma, dec.terminal)  # eq. (5)
             valid = active & states.learning & (new_states.outcome != E.BLOWUP)
-            inc = nrbf.batched_increment(nrbf.features(s, grid), a_sym, delta, valid)  # eq. (9)
-            new_w, new_opt = nrbf.apply_td_update(optimizer, opt_state, w, inc, trials_done, lp)
+            new_w, new_opt = nrbf.q_learning_step(
+                lp,
+                grid,
+                optimizer,
+                w,
+                opt_state,
+                trials_done,
+                s,
+                q,
+                a_sym,
+                dec.reward,
+                dec.fx,
+                dec.beta,
+                dec.terminal,
+                valid,
+            )
             w = jnp.where(learn, new_w, w)
             opt_state = jax.tree.map(lambda n, o: jnp.where(learn, n, o), new_opt, opt_state)
             ended = active & (new_states.outcome != E.RUNNING)

@@ -22,8 +22,10 @@ The mechanism, as modelled here:
   the picture (no collision, no mass).
 
 Collision filtering (contype/conaffinity bits): the floor has contype 2, obstacles contype 4;
-wheels have conaffinity 2|4 (floor and obstacles), lower legs conaffinity 4 (obstacles only);
-nothing else on the robot collides. So a scene with k obstacle geoms has 4 + 8k candidate pairs.
+wheels have conaffinity 2|4 (floor and obstacles); lower legs have conaffinity 4 (obstacles
+only) when ``RobotParams.leg_collisions`` is set, and none by default (see the parameter table
+for why); nothing else on the robot collides. A scene with k obstacle geoms has 4 + 4k
+candidate pairs by default, 4 + 8k with leg collisions.
 """
 
 from __future__ import annotations
@@ -108,7 +110,8 @@ def _leg_xml(p: RobotParams, leg: int) -> str:
           <inertial pos="0 0 {-lc / 2:.6g}" mass="{p.lower_mass}"
                     diaginertia="{_rod_inertia(p.lower_mass, lc, "z")}"/>
           <geom name="{name}_lower_geom" type="capsule" fromto="0 0 0 0 0 {-lc:.6g}" size="0.012"
-                contype="0" conaffinity="{OBSTACLE_CONTYPE}" rgba="0.35 0.35 0.4 1"/>
+                contype="0" conaffinity="{OBSTACLE_CONTYPE if p.leg_collisions else 0}"
+                rgba="0.35 0.35 0.4 1"/>
           <body name="{name}_wheel" pos="0 0 {-lc:.6g}">
             <joint name="{name}_spin" type="hinge" axis="0 1 0" damping="0.001"
                    armature="{p.wheel_armature}"/>

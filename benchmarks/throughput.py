@@ -1,0 +1,270 @@
+"""Throughput of the parallel MJX trainer against serial C-MuJoCo training, in one run.
+
+Measures, on whatever machine runs it:
+
+1. serial training, the paper's setting: one robot, trials one after another, C MuJoCo
+   (``mujoco.mj_step``) on one core with the package's controller and learner
+   (:class:`wheelleg_mjx.serial.SerialTrainer`); plus bare ``mj_step`` as a reference;
+2. the MJX trainer with one environment;
+3. the MJX trainer at larger batches (``--sizes``), until memory runs out;
+4. the ceiling: bare ``mjx.step`` rollouts of the same model at the same batch sizes.
+
+For each: compile time (apart), physics steps/s, decisions/s, trials/s and projected wall time
+for 500 trials of the full trial length, peak device memory, speed-up over (1) and the
+trainer's fraction of (4). Prints a table, writes JSON and a log-log plot.
+
+    python benchmarks/throughput.py                 # full sweep (for a GPU)
+    python benchmarks/throughput.py --quick         # CPU smoke run, under two minutes
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import pathlib
+import platform
+import sys
+import time
+
+os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+from mujoco import mjx  # noqa: E402
+
+from wheelleg_mjx import env as E  # noqa: E402
+from wheelleg_mjx import train as T  # noqa: E402
+from wheelleg_mjx.serial import SerialTrainer  # noqa: E402
+
+PAPER_TRIALS = 500
+DEFAULT_SIZES = (1, 16, 64, 256, 1024, 4096, 16384)
+
+
+def _peak_memory() -> int | None:
+    stats = jax.devices()[0].memory_stats() or {}
+    return stats.get("peak_bytes_in_use")
+
+
+def _is_oom(e: Exception) -> bool:
+    text = str(e)
+    return "RESOURCE_EXHAUSTED" in text or "out of memory" in text.lower()
+
+
+def bench_serial(config: E.EnvConfig, trials: int) -> dict:
+    """(1) the serial C-MuJoCo trainer, and bare mj_step on the same model."""
+    t0 = time.perf_counter()
+    trainer = SerialTrainer(config, seed=0)
+    trainer.trial(config.learner.temperature, yaw=0.0)  # compiles the jitted pieces
+    compile_s = time.perf_counter() - t0
+    steps0 = trainer.physics_steps
+    t = time.perf_counter()
+    for _ in range(trials):
+        trainer.trial(config.learner.temperature)
+    run_s = time.perf_counter() - t
+    steps = trainer.physics_steps - steps0
+    m = trainer.env.mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    n = 20000
+    t = time.perf_counter()
+    mujoco.mj_step(m, d, nstep=n)
+    bare = n / (time.perf_counter() - t)
+    return {
+        "name": "serial C MuJoCo trainer", "num_envs": 1, "compile_s": compile_s,
+        "run_s": run_s, "physics_steps": steps, "steps_per_s": steps / run_s,
+        "bare_mj_step_per_s": bare, "peak_bytes": None,
+    }
+
+
+def bench_trainer(config: E.EnvConfig, b: int) -> dict:
+    """(2)/(3) one jitted round of the MJX trainer at batch ``b``."""
+    cfg = T.TrainConfig(env=config, num_envs=b, trials=b)
+    trainer = T.make_trainer(cfg)
+    ts = T.init_train_state(trainer, 0)
+    t = time.perf_counter()
+    compiled = T.compiled_rounds(trainer, ts)
+    compile_s = time.perf_counter() - t
+    temperature = jnp.float32(config.learner.temperature)
+    ts, m = compiled(ts, temperature, True, False)  # warm-up round
+    jax.block_until_ready(ts.weights)
+    t = time.perf_counter()
+    ts, m = compiled(ts, temperature, True, False)
+    jax.block_until_ready(ts.weights)
+    run_s = time.perf_counter() - t
+    steps = b * config.decisions_per_trial * config.physics_steps_per_decision
+    return {
+        "name": "MJX trainer", "num_envs": b, "compile_s": compile_s, "run_s": run_s,
+        "physics_steps": steps, "steps_per_s": steps / run_s, "peak_bytes": _peak_memory(),
+        "blowups": int(np.asarray(m.outcomes)[0, E.BLOWUP]),
+    }
+
+
+def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
+    """(4) bare mjx.step rollouts of the same model: no controller, no learner."""
+    env = E.make_env(config)
+    n = config.physics_steps_per_decision
+    reset = jax.jit(jax.vmap(lambda y: E.reset(env, y)))
+    data = reset(jnp.linspace(0.0, config.yaw_max, b)).data
+    mx = env.mx
+
+    def rollout(d):
+        step = jax.vmap(lambda d: mjx.step(mx, d))
+        return jax.lax.scan(lambda d, _: (step(d), None), d, None, length=n)[0]
+
+    t = time.perf_counter()
+    compiled = jax.jit(rollout).lower(data).compile()
+    compile_s = time.perf_counter() - t
+    data = compiled(data)
+    jax.block_until_ready(data.qpos)
+    reps = max(1, config.decisions_per_trial)
+    t = time.perf_counter()
+    for _ in range(reps):
+        data = compiled(data)
+    jax.block_until_ready(data.qpos)
+    run_s = time.perf_counter() - t
+    steps = b * n * reps
+    return {
+        "name": "bare mjx.step", "num_envs": b, "compile_s": compile_s, "run_s": run_s,
+        "physics_steps": steps, "steps_per_s": steps / run_s, "peak_bytes": _peak_memory(),
+    }
+
+
+def derive(rows: list[dict], config: E.EnvConfig) -> None:
+    """Add decisions/s, trials/s, projected wall time, speed-up and fraction of the ceiling."""
+    steps_per_trial = config.physics_steps_per_decision * round(
+        T.TrainConfig().env.learner.max_trial_time / config.learner.decision_period
+    )
+    serial = next(r for r in rows if r["name"].startswith("serial"))
+    ceiling = {r["num_envs"]: r["steps_per_s"] for r in rows if r["name"] == "bare mjx.step"}
+    for r in rows:
+        if "steps_per_s" not in r:
+            continue
+        sps = r["steps_per_s"]
+        r["decisions_per_s"] = sps / config.physics_steps_per_decision
+        r["trials_per_s"] = sps / steps_per_trial
+        r["projected_500_trials_s"] = PAPER_TRIALS / r["trials_per_s"]
+        r["speedup_over_serial"] = sps / serial["steps_per_s"]
+        if r["name"] == "MJX trainer" and r["num_envs"] in ceiling:
+            r["fraction_of_ceiling"] = sps / ceiling[r["num_envs"]]
+
+
+def table(rows: list[dict]) -> str:
+    head = (f"{'what':26s} {'envs':>6s} {'compile s':>9s} {'steps/s':>11s} {'decisions/s':>11s} "
+            f"{'500 trials':>10s} {'peak MiB':>8s} {'× serial':>9s} {'of ceiling':>10s}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"{r['name']:26s} {r['num_envs']:6d}  {r['error']}")
+            continue
+        peak = f"{r['peak_bytes'] / 2**20:8.0f}" if r.get("peak_bytes") else f"{'-':>8s}"
+        frac = f"{r['fraction_of_ceiling']:10.0%}" if "fraction_of_ceiling" in r else f"{'':>10s}"
+        lines.append(
+            f"{r['name']:26s} {r['num_envs']:6d} {r['compile_s']:9.1f} {r['steps_per_s']:11.3g} "
+            f"{r['decisions_per_s']:11.3g} {r['projected_500_trials_s']:9.0f}s {peak} "
+            f"{r['speedup_over_serial']:8.1f}× {frac}"
+        )
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict], path: pathlib.Path, device: str) -> bool:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, marker in (("MJX trainer", "o-"), ("bare mjx.step", "s--")):
+        pts = sorted((r["num_envs"], r["steps_per_s"]) for r in rows
+                     if r["name"] == name and "steps_per_s" in r)
+        if pts:
+            ax.plot(*zip(*pts, strict=True), marker, label=name)
+    serial = next(r for r in rows if r["name"].startswith("serial"))
+    ax.axhline(serial["steps_per_s"], color="gray", ls=":", label="serial C MuJoCo trainer")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("parallel robots")
+    ax.set_ylabel("physics steps / s")
+    ax.set_title(f"wheelleg_mjx throughput on {device}")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", type=str, default=None,
+                   help="comma-separated batch sizes for the MJX trainer and the ceiling "
+                        f"(default {','.join(map(str, DEFAULT_SIZES))}; 1,2 with --quick)")
+    p.add_argument("--trial-time", type=float, default=3.0,
+                   help="simulated seconds of each benchmark trial (default 3: 10 decisions)")
+    p.add_argument("--serial-trials", type=int, default=3, help="timed serial trials")
+    p.add_argument("--no-ceiling", action="store_true", help="skip the bare mjx.step runs")
+    p.add_argument("--quick", action="store_true",
+                   help="CPU smoke run: sizes 1,2, 0.6 s trials, one serial trial")
+    p.add_argument("--out", type=pathlib.Path, default=pathlib.Path("benchmark.json"),
+                   help="JSON output (the plot goes next to it as .png)")
+    args = p.parse_args(argv)
+    if args.sizes is None:
+        args.sizes = "1,2" if args.quick else ",".join(map(str, DEFAULT_SIZES))
+    try:
+        sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
+    except ValueError:
+        p.exit(2, f"error: --sizes must be comma-separated integers, got {args.sizes!r}\n")
+    if args.quick:
+        args.trial_time, args.serial_trials = 0.6, 1
+    if not sizes or min(sizes) <= 0:
+        p.exit(2, "error: --sizes must be positive integers\n")
+    if not 0.3 <= args.trial_time <= 60 or args.serial_trials <= 0:
+        p.exit(2, "error: --trial-time must be in [0.3, 60] s and --serial-trials positive\n")
+    if args.out.exists() and args.out.is_dir():
+        p.exit(2, f"error: --out {args.out} is a folder; give a .json file path\n")
+
+    base = E.EnvConfig()
+    config = dataclasses.replace(
+        base, learner=dataclasses.replace(base.learner, max_trial_time=args.trial_time)
+    )
+    device = jax.devices()[0].device_kind
+    print(f"device: {device} ({jax.devices()[0].platform}); trial {args.trial_time} s = "
+          f"{config.decisions_per_trial} decisions of {config.physics_steps_per_decision} steps",
+          flush=True)
+    rows = [bench_serial(config, args.serial_trials)]
+    print(f"  serial: {rows[0]['steps_per_s']:.3g} steps/s", flush=True)
+    for b in sizes:
+        for fn, name in ((bench_trainer, "MJX trainer"), (bench_ceiling, "bare mjx.step")):
+            if fn is bench_ceiling and args.no_ceiling:
+                continue
+            try:
+                rows.append(fn(config, b))
+                print(f"  {name} @ {b}: {rows[-1]['steps_per_s']:.3g} steps/s "
+                      f"(compile {rows[-1]['compile_s']:.0f} s)", flush=True)
+            except Exception as e:  # noqa: BLE001 - report where memory stops the sweep
+                if not _is_oom(e):
+                    raise
+                rows.append({"name": name, "num_envs": b, "error": "out of device memory"})
+                print(f"  {name} @ {b}: out of device memory; stopping the sweep", flush=True)
+                sizes = []
+                break
+    derive(rows, config)
+    result = {
+        "device": device, "platform": jax.devices()[0].platform,
+        "date": time.strftime("%Y-%m-%d %H:%M"), "command": " ".join(sys.argv),
+        "jax": jax.__version__, "mujoco": mujoco.__version__, "python": platform.python_version(),
+        "trial_time_s": args.trial_time, "rows": rows,
+    }
+    args.out.write_text(json.dumps(result, indent=2))
+    print(table(rows))
+    png = args.out.with_suffix(".png")
+    print(f"wrote {args.out}" + (f" and {png}" if plot(rows, png, device) else " (no matplotlib)"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
