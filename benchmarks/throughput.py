@@ -74,9 +74,14 @@ def bench_serial(config: E.EnvConfig, trials: int) -> dict:
     mujoco.mj_step(m, d, nstep=n)
     bare = n / (time.perf_counter() - t)
     return {
-        "name": "serial C MuJoCo trainer", "num_envs": 1, "compile_s": compile_s,
-        "run_s": run_s, "physics_steps": steps, "steps_per_s": steps / run_s,
-        "bare_mj_step_per_s": bare, "peak_bytes": None,
+        "name": "serial C MuJoCo trainer",
+        "num_envs": 1,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "physics_steps": steps,
+        "steps_per_s": steps / run_s,
+        "bare_mj_step_per_s": bare,
+        "peak_bytes": None,
     }
 
 
@@ -97,8 +102,13 @@ def bench_trainer(config: E.EnvConfig, b: int) -> dict:
     run_s = time.perf_counter() - t
     steps = b * config.decisions_per_trial * config.physics_steps_per_decision
     return {
-        "name": "MJX trainer", "num_envs": b, "compile_s": compile_s, "run_s": run_s,
-        "physics_steps": steps, "steps_per_s": steps / run_s, "peak_bytes": _peak_memory(),
+        "name": "MJX trainer",
+        "num_envs": b,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "physics_steps": steps,
+        "steps_per_s": steps / run_s,
+        "peak_bytes": _peak_memory(),
         "blowups": int(np.asarray(m.outcomes)[0, E.BLOWUP]),
     }
 
@@ -128,8 +138,13 @@ def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
     run_s = time.perf_counter() - t
     steps = b * n * reps
     return {
-        "name": "bare mjx.step", "num_envs": b, "compile_s": compile_s, "run_s": run_s,
-        "physics_steps": steps, "steps_per_s": steps / run_s, "peak_bytes": _peak_memory(),
+        "name": "bare mjx.step",
+        "num_envs": b,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "physics_steps": steps,
+        "steps_per_s": steps / run_s,
+        "peak_bytes": _peak_memory(),
     }
 
 
@@ -153,8 +168,10 @@ def derive(rows: list[dict], config: E.EnvConfig) -> None:
 
 
 def table(rows: list[dict]) -> str:
-    head = (f"{'what':26s} {'envs':>6s} {'compile s':>9s} {'steps/s':>11s} {'decisions/s':>11s} "
-            f"{'500 trials':>10s} {'peak MiB':>8s} {'× serial':>9s} {'of ceiling':>10s}")
+    head = (
+        f"{'what':26s} {'envs':>6s} {'compile s':>9s} {'steps/s':>11s} {'decisions/s':>11s} "
+        f"{'500 trials':>10s} {'peak MiB':>8s} {'× serial':>9s} {'of ceiling':>10s}"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
         if "error" in r:
@@ -180,8 +197,11 @@ def plot(rows: list[dict], path: pathlib.Path, device: str) -> bool:
         return False
     fig, ax = plt.subplots(figsize=(6, 4))
     for name, marker in (("MJX trainer", "o-"), ("bare mjx.step", "s--")):
-        pts = sorted((r["num_envs"], r["steps_per_s"]) for r in rows
-                     if r["name"] == name and "steps_per_s" in r)
+        pts = sorted(
+            (r["num_envs"], r["steps_per_s"])
+            for r in rows
+            if r["name"] == name and "steps_per_s" in r
+        )
         if pts:
             ax.plot(*zip(*pts, strict=True), marker, label=name)
     serial = next(r for r in rows if r["name"].startswith("serial"))
@@ -200,17 +220,32 @@ def plot(rows: list[dict], path: pathlib.Path, device: str) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--sizes", type=str, default=None,
-                   help="comma-separated batch sizes for the MJX trainer and the ceiling "
-                        f"(default {','.join(map(str, DEFAULT_SIZES))}; 1,2 with --quick)")
-    p.add_argument("--trial-time", type=float, default=3.0,
-                   help="simulated seconds of each benchmark trial (default 3: 10 decisions)")
+    p.add_argument(
+        "--sizes",
+        type=str,
+        default=None,
+        help="comma-separated batch sizes for the MJX trainer and the ceiling "
+        f"(default {','.join(map(str, DEFAULT_SIZES))}; 1,2 with --quick)",
+    )
+    p.add_argument(
+        "--trial-time",
+        type=float,
+        default=3.0,
+        help="simulated seconds of each benchmark trial (default 3: 10 decisions)",
+    )
     p.add_argument("--serial-trials", type=int, default=3, help="timed serial trials")
     p.add_argument("--no-ceiling", action="store_true", help="skip the bare mjx.step runs")
-    p.add_argument("--quick", action="store_true",
-                   help="CPU smoke run: sizes 1,2, 0.6 s trials, one serial trial")
-    p.add_argument("--out", type=pathlib.Path, default=pathlib.Path("benchmark.json"),
-                   help="JSON output (the plot goes next to it as .png)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="CPU smoke run: sizes 1,2, 0.6 s trials, one serial trial",
+    )
+    p.add_argument(
+        "--out",
+        type=pathlib.Path,
+        default=pathlib.Path("benchmark.json"),
+        help="JSON output (the plot goes next to it as .png)",
+    )
     args = p.parse_args(argv)
     if args.sizes is None:
         args.sizes = "1,2" if args.quick else ",".join(map(str, DEFAULT_SIZES))
@@ -232,9 +267,11 @@ def main(argv: list[str] | None = None) -> int:
         base, learner=dataclasses.replace(base.learner, max_trial_time=args.trial_time)
     )
     device = jax.devices()[0].device_kind
-    print(f"device: {device} ({jax.devices()[0].platform}); trial {args.trial_time} s = "
-          f"{config.decisions_per_trial} decisions of {config.physics_steps_per_decision} steps",
-          flush=True)
+    print(
+        f"device: {device} ({jax.devices()[0].platform}); trial {args.trial_time} s = "
+        f"{config.decisions_per_trial} decisions of {config.physics_steps_per_decision} steps",
+        flush=True,
+    )
     rows = [bench_serial(config, args.serial_trials)]
     print(f"  serial: {rows[0]['steps_per_s']:.3g} steps/s", flush=True)
     for b in sizes:
@@ -243,8 +280,11 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             try:
                 rows.append(fn(config, b))
-                print(f"  {name} @ {b}: {rows[-1]['steps_per_s']:.3g} steps/s "
-                      f"(compile {rows[-1]['compile_s']:.0f} s)", flush=True)
+                print(
+                    f"  {name} @ {b}: {rows[-1]['steps_per_s']:.3g} steps/s "
+                    f"(compile {rows[-1]['compile_s']:.0f} s)",
+                    flush=True,
+                )
             except Exception as e:  # noqa: BLE001 - report where memory stops the sweep
                 if not _is_oom(e):
                     raise
@@ -254,10 +294,15 @@ def main(argv: list[str] | None = None) -> int:
                 break
     derive(rows, config)
     result = {
-        "device": device, "platform": jax.devices()[0].platform,
-        "date": time.strftime("%Y-%m-%d %H:%M"), "command": " ".join(sys.argv),
-        "jax": jax.__version__, "mujoco": mujoco.__version__, "python": platform.python_version(),
-        "trial_time_s": args.trial_time, "rows": rows,
+        "device": device,
+        "platform": jax.devices()[0].platform,
+        "date": time.strftime("%Y-%m-%d %H:%M"),
+        "command": " ".join(sys.argv),
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "python": platform.python_version(),
+        "trial_time_s": args.trial_time,
+        "rows": rows,
     }
     args.out.write_text(json.dumps(result, indent=2))
     print(table(rows))

@@ -8,6 +8,7 @@ import pathlib
 import subprocess
 import sys
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ import pytest
 from wheelleg_mjx import env as E
 from wheelleg_mjx import train as T
 from wheelleg_mjx.policy import load_policy
+from wheelleg_mjx.serial import SerialTrainer
 
 # Three 300 ms decisions per trial, two robots: the smallest run that exercises learning.
 LEARNER = dataclasses.replace(E.EnvConfig().learner, max_trial_time=0.9)
@@ -98,6 +100,33 @@ def test_a_blown_up_robot_does_not_poison_the_shared_weights():
         np.asarray(st_bad.data.qpos[1]), np.asarray(st_ref.data.qpos[1]), err_msg="qpos"
     )
     assert int(m_bad.updates) > 0, "robot 1 never updated the weights"
+
+
+def test_serial_c_mujoco_trainer_learns_like_the_mjx_trainer():
+    """Same model, controller and learner: one greedy trial from the same weights gives the same
+    actions and nearly the same update; only float32 MJX vs float64 C contact physics differ."""
+    trainer = T.make_trainer(CONFIG)
+    ts = T.init_train_state(trainer, 0)
+    w0 = jax.random.normal(jax.random.PRNGKey(5), ts.weights.shape) * 0.01
+    ts = ts._replace(weights=w0)
+    states = trainer.reset(jnp.array([4.0, 4.0]))
+    states = states._replace(outcome=states.outcome.at[1].set(E.TIMEOUT))  # one robot only
+    ts_mjx, _, m = trainer.rollout(ts, states, jnp.float32(0.0), True)
+    serial = SerialTrainer(ENV)
+    serial.weights = w0
+    result = serial.trial(0.0, yaw=4.0)
+    # Physical actions are compared up to the left/right mirror: near β = 0 the sign of a
+    # 1e-9 rad pivot angle (which differs between the engines) picks the mirrored twin.
+    def pairs(counts):
+        c = np.asarray(counts)
+        return [c[0], c[1] + c[2], c[3] + c[4], c[5] + c[6]]
+
+    assert pairs(np.bincount(result["actions"], minlength=7)) == pairs(m.action_counts)
+    inc_mjx = np.asarray(ts_mjx.weights - w0)
+    inc_serial = np.asarray(serial.weights - w0)
+    assert np.abs(inc_mjx).max() > 1e-3, "no update happened"
+    # Measured: 7% apart. The learner is identical; the physics engines differ in precision.
+    assert np.linalg.norm(inc_serial - inc_mjx) < 0.15 * np.linalg.norm(inc_mjx)
 
 
 def test_cli_runs_end_to_end(tmp_path):

@@ -127,7 +127,10 @@ class SerialTrainer:
     def _set_yaw(self, yaw: float) -> None:
         t, m = self.env.config.track, self.robot.m
         pos, quat = self._scenes.step_pose(
-            -yaw if t.mirror else yaw, t.height, t.step_distance, t.step_depth,
+            -yaw if t.mirror else yaw,
+            t.height,
+            t.step_distance,
+            t.step_depth,
             self.env.config.robot,
         )
         m.geom_pos[self.env.step_geom] = pos
@@ -141,12 +144,16 @@ class SerialTrainer:
             yaw = float(jax.random.uniform(k_yaw, (), minval=0.0, maxval=cfg.yaw_max))
         self._set_yaw(yaw)
         r.reset()
-        learning, time_s, outcome, rewards = False, 0.0, E.RUNNING, []
+        learning, time_s, outcome, rewards, actions = False, 0.0, E.RUNNING, [], []
         for k in range(cfg.decisions_per_trial):
             beta = r.d.qpos[r.ix.pivot_q]
             a_sym, a_phys, s, q = self._select(
-                self.weights, r.carry.fx[None], jnp.asarray([beta]), jnp.asarray([learning]),
-                jax.random.fold_in(k_act, k), jnp.float32(temperature),
+                self.weights,
+                r.carry.fx[None],
+                jnp.asarray([beta]),
+                jnp.asarray([learning]),
+                jax.random.fold_in(k_act, k),
+                jnp.float32(temperature),
             )
             info = r.decide(int(a_phys[0]))
             self.physics_steps += cfg.physics_steps_per_decision
@@ -155,26 +162,41 @@ class SerialTrainer:
             learning = learning or r.d.qvel[0] >= lp.start_speed
             d = r.d
             state = E.EnvState(
-                data=_Arrays(d.qpos, d.qvel, d.act, d.xpos), carry=None, yaw=jnp.float32(yaw),
-                time=jnp.float32(time_s), learning=jnp.asarray(learning),
+                data=_Arrays(d.qpos, d.qvel, d.act, d.xpos),
+                carry=None,
+                yaw=jnp.float32(yaw),
+                time=jnp.float32(time_s),
+                learning=jnp.asarray(learning),
                 outcome=jnp.int32(E.RUNNING),
             )
             outcome = int(self._outcome(state))
             valid = was_learning and outcome != E.BLOWUP
             terminal = outcome not in (E.RUNNING, E.TIMEOUT)
             self.weights, self.opt_state = self._learn(
-                self.weights, self.opt_state, jnp.int32(self.trials_done), s, q, a_sym,
-                jnp.asarray([info.reward], jnp.float32), jnp.asarray(info.fx)[None],
-                jnp.asarray([info.beta], jnp.float32), jnp.asarray([terminal]),
+                self.weights,
+                self.opt_state,
+                jnp.int32(self.trials_done),
+                s,
+                q,
+                a_sym,
+                jnp.asarray([info.reward], jnp.float32),
+                jnp.asarray(info.fx)[None],
+                jnp.asarray([info.beta], jnp.float32),
+                jnp.asarray([terminal]),
                 jnp.asarray([valid]),
             )
             if valid:
                 rewards.append(info.reward)
+                actions.append(int(a_phys[0]))
             if outcome != E.RUNNING:
                 break
         self.trials_done += 1
-        return {"outcome": E.OUTCOME_NAMES[outcome if outcome else E.TIMEOUT],
-                "mean_reward": float(np.mean(rewards)) if rewards else 0.0, "yaw": yaw}
+        return {
+            "outcome": E.OUTCOME_NAMES[outcome if outcome else E.TIMEOUT],
+            "mean_reward": float(np.mean(rewards)) if rewards else 0.0,
+            "yaw": yaw,
+            "actions": actions,
+        }
 
 
 class _Arrays(NamedTuple):

@@ -1,0 +1,54 @@
+"""benchmarks/throughput.py --quick runs end to end and reports every measurement."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).parents[1]
+
+
+def test_quick_benchmark_reports_every_row(tmp_path):
+    out = tmp_path / "bench.json"
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "throughput.py"),
+            "--quick",
+            "--sizes",
+            "1",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr[-3000:]
+    result = json.loads(out.read_text())
+    names = [row["name"] for row in result["rows"]]
+    assert names == ["serial C MuJoCo trainer", "MJX trainer", "bare mjx.step"]
+    for row in result["rows"]:
+        for key in (
+            "compile_s",
+            "steps_per_s",
+            "decisions_per_s",
+            "trials_per_s",
+            "projected_500_trials_s",
+            "speedup_over_serial",
+        ):
+            assert row[key] > 0, (row["name"], key)
+    assert 0 < result["rows"][1]["fraction_of_ceiling"]
+    assert "× serial" in r.stdout and result["device"]
+
+
+def test_bad_sizes_are_refused():
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "throughput.py"), "--sizes", "0,4"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "--sizes" in r.stderr and "Traceback" not in r.stderr
