@@ -55,7 +55,16 @@ def _is_oom(e: Exception) -> bool:
 
 
 def bench_serial(config: E.EnvConfig, trials: int) -> dict:
-    """(1) the serial C-MuJoCo trainer, and bare mj_step on the same model."""
+    """(1) the serial C-MuJoCo trainer, and bare mj_step on the same model, on one CPU core.
+
+    Its small jitted functions run on the CPU backend even where a GPU is present: a GPU round
+    trip every millisecond of simulation would only slow the serial program down.
+    """
+    with jax.default_device(jax.devices("cpu")[0]):
+        return _bench_serial(config, trials)
+
+
+def _bench_serial(config: E.EnvConfig, trials: int) -> dict:
     t0 = time.perf_counter()
     trainer = SerialTrainer(config, seed=0)
     trainer.trial(config.learner.temperature, yaw=0.0)  # compiles the jitted pieces

@@ -121,10 +121,14 @@ def test_settles_on_four_wheels_with_motors_held():
 
 
 def test_mjx_matches_c_mujoco_on_flat():
-    """300 steps of a driven robot: MJX (float32) and C MuJoCo (float64) agree per field."""
+    """300 steps of a driven robot: MJX (float32) and C MuJoCo (float64) agree per field.
+
+    The wheels are driven gently (1 rad/s, below the torque limit): a step command that
+    saturates the drives makes the wheels slip, and slip is where the two solvers differ most.
+    """
     m = load_scene("flat")
     d = home_data(m)
-    d.ctrl[:] = np.array([0.5, -0.5, 0.3, -0.3, 4.0, 4.0, 4.0, 4.0, 0.1])
+    d.ctrl[:] = np.array([0.5, -0.5, 0.3, -0.3, 1.0, 1.0, 1.0, 1.0, 0.1])
     mx = mjx.put_model(m)
     dx = mjx.put_data(m, d)
 
@@ -133,14 +137,14 @@ def test_mjx_matches_c_mujoco_on_flat():
 
     dx = jax.jit(rollout)(dx)
     mujoco.mj_step(m, d, nstep=300)
-    # Wheel spin angles integrate the rolling slip, where the float32 contact solve differs by
-    # about 1%; every other coordinate must agree to a few millimetres / milliradians.
+    # Measured: 0.35 mm / 0.4 mrad apart, 0.004 in qvel. Spin angles integrate rolling slip,
+    # where the float32 contact solve differs most, so they get a relative tolerance.
     spin = [m.joint(f"{n}_spin").qposadr[0] for n in LEG_NAMES]
     rest = np.setdiff1d(np.arange(m.nq), spin)
     qpos = np.asarray(dx.qpos)
-    np.testing.assert_allclose(qpos[rest], d.qpos[rest], atol=3e-3, err_msg="qpos (no spin)")
+    np.testing.assert_allclose(qpos[rest], d.qpos[rest], atol=2e-3, err_msg="qpos (no spin)")
     np.testing.assert_allclose(qpos[spin], d.qpos[spin], rtol=2e-2, err_msg="qpos (spin)")
-    np.testing.assert_allclose(np.asarray(dx.qvel), d.qvel, atol=5e-2, err_msg="qvel")
+    np.testing.assert_allclose(np.asarray(dx.qvel), d.qvel, atol=2e-2, err_msg="qvel")
     np.testing.assert_allclose(np.asarray(dx.act), d.act, atol=1e-4, err_msg="act")
 
 

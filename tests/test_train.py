@@ -115,6 +115,7 @@ def test_serial_c_mujoco_trainer_learns_like_the_mjx_trainer():
     serial = SerialTrainer(ENV)
     serial.weights = w0
     result = serial.trial(0.0, yaw=4.0)
+
     # Physical actions are compared up to the left/right mirror: near β = 0 the sign of a
     # 1e-9 rad pivot angle (which differs between the engines) picks the mirrored twin.
     def pairs(counts):
