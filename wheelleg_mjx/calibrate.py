@@ -4,9 +4,10 @@ The unit grid of eq. (8) spans [−force_scale, force_scale] in each force dimen
 and ν maps the pivot angle onto the same scale. This drives the robot (C MuJoCo, the package's
 controller) along the training track with random actions, records the filtered eq. (1) forces
 and β at every decision, and prints the percentiles from which LearnerParams.force_scale and
-LearnerParams.nu were chosen: force_scale ≈ the 95th percentile of |s_1..3|, so that the outer
-units sit where the large differences of obstacle contacts are and the inner ones resolve the
-small ones; ν = force_scale / pivot_range, so that the pivot's whole range spans the grid.
+LearnerParams.nu were chosen: force_scale ≈ the largest of the three dimensions' 95th
+percentiles of |s|, rounded up, so that the outer units sit where the large differences of
+obstacle contacts are (the thin block loads f2 − f4 most) and the inner ones resolve the small
+ones; ν = force_scale / pivot_range, so that the pivot's whole range spans the grid.
 
     python -m wheelleg_mjx.calibrate --trials 8 --seconds 15
 """
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"|{name}| percentiles 50/90/95/99: " + " ".join(f"{v:6.1f}" for v in q) + " N")
     qb = np.percentile(np.abs(beta), [50, 90, 95, 99])
     print("|β| percentiles 50/90/95/99:     " + " ".join(f"{v:6.3f}" for v in qb) + " rad")
-    scale = float(np.percentile(np.abs(s[:, :3]), 95))
+    scale = float(np.max(np.percentile(np.abs(s[:, :3]), 95, axis=0)))
     print(
         f"suggested force_scale ≈ {scale:.0f} N (in use: {cfg.learner.force_scale:g} N); "
         f"ν = force_scale / pivot_range = {scale / cfg.robot.pivot_range:.0f} N/rad "

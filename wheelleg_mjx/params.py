@@ -270,13 +270,15 @@ class LearnerParams:
     force_scale: float = _p(
         40.0,
         "N",
-        "assumed from measured f_x differences (docs/parameters.md)",
+        "assumed from measured distributions: `python -m wheelleg_mjx.calibrate` (6 random-action "
+        "trials) gave 95th percentiles of |s| of 14, 16 and 36 N (f2−f4: the thin block), "
+        "rounded up",
         "half-width of the NRBF grid in each force dimension",
     )
     nu: float = _p(
         80.0,
         "N/rad",
-        "assumed, maps the pivot range 0.5 rad onto the grid",
+        "assumed: force_scale / pivot_range, so the pivot's whole range spans the grid",
         "ν, dilatation of β in eq. (7)",
     )
     start_speed: float = _p(
