@@ -127,6 +127,15 @@ def init_train_state(trainer: Trainer, seed: int) -> TrainState:
     )
 
 
+def _report_decision(k, n, running) -> None:
+    """Progress inside a long round (called from the jitted scan every tenth of a round)."""
+    print(
+        f"  ... decision {int(k)}/{int(n)} of the round, {int(running)} robots still running",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
 def _park(env: E.Env, state: E.EnvState, home: E.EnvState) -> E.EnvState:
     """A robot whose trial has ended waits at home (masked) until the round ends."""
     done = state.outcome != E.RUNNING  # [B]
@@ -205,9 +214,16 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
             )
             best_x = jnp.where(active & jnp.isfinite(x), jnp.maximum(best_x, x), best_x)
             new_states = _park(env, new_states, home)
+            running = jnp.sum(new_states.outcome == E.RUNNING)
+            jax.lax.cond(
+                (k + 1) % report_every == 0,
+                lambda: jax.debug.callback(_report_decision, k + 1, n, running),
+                lambda: None,
+            )
             return (w, opt_state, trials_done, new_states, best_x, m), None
 
         n = env.config.decisions_per_trial
+        report_every = max(1, n // 10)
         m0 = RoundMetrics(
             trials=jnp.asarray(b, jnp.int32),
             outcomes=jnp.zeros(6, jnp.int32),
