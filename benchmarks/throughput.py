@@ -54,6 +54,19 @@ def _is_oom(e: Exception) -> bool:
     return "RESOURCE_EXHAUSTED" in text or "out of memory" in text.lower()
 
 
+def _row(name: str, b: int, compile_s: float, run_s: float, steps: int) -> dict:
+    """One measurement: compile and run time, steps and device memory."""
+    return {
+        "name": name,
+        "num_envs": b,
+        "compile_s": compile_s,
+        "run_s": run_s,
+        "physics_steps": steps,
+        "steps_per_s": steps / run_s,
+        "peak_bytes": _peak_memory(),
+    }
+
+
 def bench_serial(config: E.EnvConfig, trials: int) -> dict:
     """(1) the serial C-MuJoCo trainer, and bare mj_step on the same model, on one CPU core.
 
@@ -110,16 +123,9 @@ def bench_trainer(config: E.EnvConfig, b: int) -> dict:
     jax.block_until_ready(ts.weights)
     run_s = time.perf_counter() - t
     steps = b * config.decisions_per_trial * config.physics_steps_per_decision
-    return {
-        "name": "MJX trainer",
-        "num_envs": b,
-        "compile_s": compile_s,
-        "run_s": run_s,
-        "physics_steps": steps,
-        "steps_per_s": steps / run_s,
-        "peak_bytes": _peak_memory(),
-        "blowups": int(np.asarray(m.outcomes)[0, E.BLOWUP]),
-    }
+    row = _row("MJX trainer", b, compile_s, run_s, steps)
+    row["blowups"] = int(np.asarray(m.outcomes)[0, E.BLOWUP])
+    return row
 
 
 def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
@@ -146,15 +152,7 @@ def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
     jax.block_until_ready(data.qpos)
     run_s = time.perf_counter() - t
     steps = b * n * reps
-    return {
-        "name": "bare mjx.step",
-        "num_envs": b,
-        "compile_s": compile_s,
-        "run_s": run_s,
-        "physics_steps": steps,
-        "steps_per_s": steps / run_s,
-        "peak_bytes": _peak_memory(),
-    }
+    return _row("bare mjx.step", b, compile_s, run_s, steps)
 
 
 def derive(rows: list[dict], config: E.EnvConfig) -> None:
