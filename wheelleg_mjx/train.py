@@ -128,7 +128,7 @@ def init_train_state(trainer: Trainer, seed: int) -> TrainState:
 
 
 def _report_decision(k, n, running) -> None:
-    """Progress inside a long round (called from the jitted scan every tenth of a round)."""
+    """Progress inside a long round (called from the jitted scan 40 times a round)."""
     print(
         f"  ... decision {int(k)}/{int(n)} of the round, {int(running)} robots still running",
         file=sys.stderr,
@@ -223,7 +223,7 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
             return (w, opt_state, trials_done, new_states, best_x, m), None
 
         n = env.config.decisions_per_trial
-        report_every = max(1, n // 10)
+        report_every = max(1, n // 40)
         m0 = RoundMetrics(
             trials=jnp.asarray(b, jnp.int32),
             outcomes=jnp.zeros(6, jnp.int32),
