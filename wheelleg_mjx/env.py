@@ -22,9 +22,10 @@ from wheelleg_mjx import controller as ctl
 from wheelleg_mjx.model import scenes
 from wheelleg_mjx.params import ControlParams, LearnerParams, RobotParams
 
-# On NVIDIA GPUs JAX computes float32 matrix products in TF32 by default, which is too coarse for
-# the physics (mass-matrix and constraint solves): robots then tip over on the GPU that stay up
-# on the CPU. Full float32 products everywhere the package simulates.
+# On NVIDIA GPUs JAX may compute float32 matrix products in TF32 (a 10-bit mantissa), coarse for
+# the mass-matrix and constraint solves of the physics. A precaution, so that GPU and CPU runs
+# integrate the same equations: full float32 products everywhere the package simulates. Its cost
+# in speed has not been measured against the default yet.
 jax.config.update("jax_default_matmul_precision", "highest")
 
 # Trial outcomes (EnvState.outcome).
