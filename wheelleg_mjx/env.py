@@ -202,7 +202,9 @@ def trial_outcome(env: Env, state: EnvState) -> jax.Array:
     """[] int32: how the trial stands at the end of a decision (IV-C, plus tip-over and blow-up)."""
     d, lp = state.data, env.config.learner
     finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
-    absurd = (jnp.max(jnp.abs(d.qvel)) > 1e3) | (jnp.max(jnp.abs(d.qpos[:3])) > 1e2)
+    absurd = (jnp.max(jnp.abs(d.qvel)) > lp.blowup_speed) | (
+        jnp.max(jnp.abs(d.qpos[:3])) > lp.blowup_distance
+    )
     s = ctl.sense(env.ix, d.qpos, d.qvel, d.act)
     tipped = (jnp.abs(s.roll) > lp.tip_limit) | (jnp.abs(s.pitch) > lp.tip_limit)
     wheels = d.xpos[np.array(env.ix.wheel_body)]

@@ -290,6 +290,18 @@ class LearnerParams:
     lateral_limit: float = _p(0.5, "m", "paper", "trial ends when the CoM deviates this sideways")
     tip_limit: float = _p(0.8, "rad", "assumed, 46°", "trial fails past this roll or pitch")
     max_trial_time: float = _p(60.0, "s", "assumed", "trial ends after this")
+    blowup_speed: float = _p(
+        1e3,
+        "m/s or rad/s",
+        "assumed, far beyond anything this robot does",
+        "a generalised velocity above this ends the trial as a physics blow-up",
+    )
+    blowup_distance: float = _p(
+        1e2,
+        "m",
+        "assumed, far beyond the track",
+        "a chassis farther than this is a blow-up",
+    )
     force_filter: float = _p(
         0.05,
         "s",
