@@ -21,7 +21,7 @@ import numpy as np
 
 from wheelleg_mjx import symmetry
 from wheelleg_mjx.env import EnvConfig, make_env
-from wheelleg_mjx.model.scenes import step_pose
+from wheelleg_mjx.model.scenes import training_step_pose
 from wheelleg_mjx.serial import SerialRobot
 
 
@@ -33,13 +33,8 @@ def sample_states(trials: int, seconds: float, seed: int) -> tuple[np.ndarray, n
     forces, betas = [], []
     decisions = int(seconds / env.config.learner.decision_period)
     for _ in range(trials):
-        t = env.config.track
-        pos, quat = step_pose(
-            rng.uniform(0, env.config.yaw_max),
-            t.height,
-            t.step_distance,
-            t.step_depth,
-            env.config.robot,
+        pos, quat = training_step_pose(
+            env.config.track, rng.uniform(0, env.config.yaw_max), env.config.robot
         )
         robot.m.geom_pos[env.step_geom], robot.m.geom_quat[env.step_geom] = pos, quat
         robot.reset()

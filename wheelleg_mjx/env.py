@@ -159,11 +159,7 @@ def control_step(
 
 def step_model(env: Env, yaw: jax.Array) -> Any:
     """The MJX model of the track with the step turned by ``yaw`` degrees (traced)."""
-    t = env.config.track
-    yaw = -yaw if t.mirror else yaw
-    pos, quat = scenes.step_pose(
-        yaw, t.height, t.step_distance, t.step_depth, env.config.robot, xp=jnp
-    )
+    pos, quat = scenes.training_step_pose(env.config.track, yaw, env.config.robot, xp=jnp)
     return env.mx.replace(
         geom_pos=env.mx.geom_pos.at[env.step_geom].set(pos),
         geom_quat=env.mx.geom_quat.at[env.step_geom].set(quat),

@@ -12,15 +12,16 @@ from typing import Any
 import numpy as np
 
 from wheelleg_mjx import controller as ctl
-from wheelleg_mjx.model import load_scene
+from wheelleg_mjx.model import TrainingSpec, load_scene
 from wheelleg_mjx.params import RobotParams
 from wheelleg_mjx.serial import SerialRobot, StepInfo
 
 RP = RobotParams()
-BLOCK_FAR = RP.wheelbase / 2 + 1.0 + 0.05  # m, far face of the training block (front + 1 m + 5 cm)
+TRACK = TrainingSpec()
+BLOCK_FAR = RP.wheelbase / 2 + TRACK.block_distance + TRACK.block_thickness  # m, block far face
 BLOCK_CLEAR = BLOCK_FAR + RP.wheel_radius  # m, a wheel centre past this has left the block
-STEP_NEAR = RP.wheelbase / 2 + 3.0  # m, where the step's near face crosses the centreline
-STEP_TOP = 0.15  # m, step height
+STEP_NEAR = RP.wheelbase / 2 + TRACK.step_distance  # m, step's near face on the centreline
+STEP_TOP = TRACK.height  # m, step height
 THRESHOLD = 4.0  # N, |f_x| above which the rule sees a wheel as held back
 MAX_SECONDS = 600.0
 

@@ -17,6 +17,8 @@ import numpy as np
 
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
+from wheelleg_mjx import nrbf
+from wheelleg_mjx.model import LEG_NAMES, scenes
 
 
 class StepInfo(NamedTuple):
@@ -85,7 +87,7 @@ class SerialRobot:
         """[4] total normal contact force on each wheel (N), from MuJoCo's contacts."""
         out = np.zeros(4)
         force = np.zeros(6)
-        geoms = [self.m.geom(f"{n}_wheel_collision").id for n in ("fl", "fr", "rl", "rr")]
+        geoms = [self.m.geom(f"{n}_wheel_collision").id for n in LEG_NAMES]
         for i in range(self.d.ncon):
             c = self.d.contact[i]
             for leg, g in enumerate(geoms):
@@ -105,9 +107,6 @@ class SerialTrainer:
     """
 
     def __init__(self, config: E.EnvConfig | None = None, seed: int = 0):
-        from wheelleg_mjx import nrbf
-        from wheelleg_mjx.model import scenes
-
         self.env = E.make_env(config)
         cfg = self.env.config
         self.robot = SerialRobot(self.env.mj_model, cfg)
@@ -122,17 +121,10 @@ class SerialTrainer:
         self._select = jax.jit(lambda *a: nrbf.select_actions(lp, self.grid, *a))
         self._learn = jax.jit(lambda *a: nrbf.q_learning_step(lp, self.grid, self.optimizer, *a))
         self._outcome = jax.jit(lambda state: E.trial_outcome(self.env, state))
-        self._scenes = scenes
 
     def _set_yaw(self, yaw: float) -> None:
-        t, m = self.env.config.track, self.robot.m
-        pos, quat = self._scenes.step_pose(
-            -yaw if t.mirror else yaw,
-            t.height,
-            t.step_distance,
-            t.step_depth,
-            self.env.config.robot,
-        )
+        m = self.robot.m
+        pos, quat = scenes.training_step_pose(self.env.config.track, yaw, self.env.config.robot)
         m.geom_pos[self.env.step_geom] = pos
         m.geom_quat[self.env.step_geom] = quat
 

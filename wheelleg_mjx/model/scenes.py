@@ -203,6 +203,16 @@ def step_pose(
     return pos, quat
 
 
+def training_step_pose(spec: TrainingSpec, yaw_deg: Any, p: RobotParams, xp=np) -> tuple[Any, Any]:
+    """Pose of the training track's step for a trial yaw (degrees, may be traced), mirror applied.
+
+    The one place that turns a trial's yaw into the step's pose: the C models, the batched MJX
+    models, the MJX environment and the serial trainer all call it.
+    """
+    yaw = -yaw_deg if spec.mirror else yaw_deg
+    return step_pose(yaw, spec.height, spec.step_distance, spec.step_depth, p, xp=xp)
+
+
 def _step_xml(spec_yaw: float, mirror: bool, height, distance, depth, width, p) -> str:
     yaw = -spec_yaw if mirror else spec_yaw
     pos, quat = step_pose(yaw, height, distance, depth, p)
@@ -334,10 +344,8 @@ def batch_step_yaw(
     gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, STEP_GEOM)
     if gid < 0:
         raise ValueError("the model has no step geom; build it with load_scene('training')")
-    yaws = jnp.asarray(yaws_deg, dtype=jnp.float32) * (-1.0 if spec.mirror else 1.0)
-    pos, quat = jax.vmap(
-        lambda y: step_pose(y, spec.height, spec.step_distance, spec.step_depth, p, xp=jnp)
-    )(yaws)
+    yaws = jnp.asarray(yaws_deg, dtype=jnp.float32)
+    pos, quat = jax.vmap(lambda y: training_step_pose(spec, y, p, xp=jnp))(yaws)
     b = yaws.shape[0]
     geom_pos = jnp.broadcast_to(mx.geom_pos, (b,) + mx.geom_pos.shape).at[:, gid].set(pos)
     geom_quat = jnp.broadcast_to(mx.geom_quat, (b,) + mx.geom_quat.shape).at[:, gid].set(quat)
