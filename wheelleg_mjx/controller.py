@@ -318,10 +318,13 @@ def shift_com(
     s: Sensors,
     g: jax.Array,
     freed: jax.Array,
+    w_level: jax.Array,
     roll_ref: jax.Array,
     pitch_ref: jax.Array,
 ) -> jax.Array:
     """τ ``[4]`` of actions 4/5 (III-C): three legs regulate a bent posture, the freed one rests.
+
+    ``w_level`` is the posture wrench for an upright chassis, which the caller already has.
 
     The freed leg's column of G is zeroed, so τ = (G·keep)⁺ w gives it no torque. A support leg
     cannot pull its wheel down, so the bend is taken only as far as every support torque stays
@@ -330,7 +333,7 @@ def shift_com(
     """
     keep = 1.0 - freed
     pinv = pseudo_inverse(g * keep)
-    tau_level = pinv @ posture_wrench(cp, rp, s, jnp.zeros(()), jnp.zeros(()))
+    tau_level = pinv @ w_level
     tau_bend = pinv @ posture_wrench(cp, rp, s, roll_ref, pitch_ref)
     floor = jnp.where(keep > 0, cp.torque_margin, -jnp.inf)
     frac = jnp.minimum(_largest_step(tau_level, tau_bend - tau_level, floor), 1.0)
@@ -341,7 +344,8 @@ def shift_com(
 def hip_torques(cp: ControlParams, rp: RobotParams, s: Sensors, action: jax.Array) -> jax.Array:
     """Desired SEA torques τ ``[4]`` for ``action`` (sections III-A to III-C)."""
     g = wrench_matrix(rp, s)
-    level = pseudo_inverse(g) @ posture_wrench(cp, rp, s, jnp.zeros(()), jnp.zeros(()))
+    w_level = posture_wrench(cp, rp, s, jnp.zeros(()), jnp.zeros(()))
+    level = pseudo_inverse(g) @ w_level
     # Actions 2/3: move τ along ker(G) towards the relieved diagonal.
     sign = jnp.where(action == RELIEVE_FR_RL, 1.0, -1.0)
     modulated = modulate(level, sign * kernel_vector(g), cp.torque_margin)
@@ -351,7 +355,7 @@ def hip_torques(cp: ControlParams, rp: RobotParams, s: Sensors, action: jax.Arra
         jnp.zeros(4).at[2].set(jnp.where(free_rl, 1.0, 0.0)).at[3].set(jnp.where(free_rr, 1.0, 0.0))
     )
     roll_ref = jnp.where(free_rl, cp.bend_roll, 0.0) - jnp.where(free_rr, cp.bend_roll, 0.0)
-    shifted = shift_com(cp, rp, s, g, freed, roll_ref, jnp.asarray(cp.bend_pitch))
+    shifted = shift_com(cp, rp, s, g, freed, w_level, roll_ref, jnp.asarray(cp.bend_pitch))
     tau = jnp.where((action == RELIEVE_FR_RL) | (action == RELIEVE_FL_RR), modulated, level)
     tau = jnp.where(free_rl | free_rr, shifted, tau)
     return jnp.clip(tau, -rp.hip_torque, rp.hip_torque)
