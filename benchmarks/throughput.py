@@ -138,7 +138,9 @@ def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
 
     def rollout(d):
         step = jax.vmap(lambda d: mjx.step(mx, d))
-        return jax.lax.scan(lambda d, _: (step(d), None), d, None, length=n)[0]
+        return jax.lax.scan(
+            lambda d, _: (step(d), None), d, None, length=n, unroll=config.unroll
+        )[0]
 
     t = time.perf_counter()
     compiled = jax.jit(rollout).lower(data).compile()
@@ -160,7 +162,7 @@ def derive(rows: list[dict], config: E.EnvConfig) -> None:
     steps_per_trial = config.physics_steps_per_decision * round(
         T.TrainConfig().env.learner.max_trial_time / config.learner.decision_period
     )
-    serial = next(r for r in rows if r["name"].startswith("serial"))
+    serial = next((r for r in rows if r["name"].startswith("serial")), None)
     ceiling = {r["num_envs"]: r["steps_per_s"] for r in rows if r["name"] == "bare mjx.step"}
     for r in rows:
         if "steps_per_s" not in r:
@@ -169,7 +171,8 @@ def derive(rows: list[dict], config: E.EnvConfig) -> None:
         r["decisions_per_s"] = sps / config.physics_steps_per_decision
         r["trials_per_s"] = sps / steps_per_trial
         r["projected_500_trials_s"] = PAPER_TRIALS / r["trials_per_s"]
-        r["speedup_over_serial"] = sps / serial["steps_per_s"]
+        if serial is not None:
+            r["speedup_over_serial"] = sps / serial["steps_per_s"]
         if r["name"] == "MJX trainer" and r["num_envs"] in ceiling:
             r["fraction_of_ceiling"] = sps / ceiling[r["num_envs"]]
 
@@ -186,10 +189,11 @@ def table(rows: list[dict]) -> str:
             continue
         peak = f"{r['peak_bytes'] / 2**20:8.0f}" if r.get("peak_bytes") else f"{'-':>8s}"
         frac = f"{r['fraction_of_ceiling']:10.0%}" if "fraction_of_ceiling" in r else f"{'':>10s}"
+        speedup = f"{r['speedup_over_serial']:8.1f}×" if "speedup_over_serial" in r else " " * 9
         lines.append(
             f"{r['name']:26s} {r['num_envs']:6d} {r['compile_s']:9.1f} {r['steps_per_s']:11.3g} "
             f"{r['decisions_per_s']:11.3g} {r['projected_500_trials_s']:9.0f}s {peak} "
-            f"{r['speedup_over_serial']:8.1f}× {frac}"
+            f"{speedup} {frac}"
         )
     return "\n".join(lines)
 
@@ -211,8 +215,9 @@ def plot(rows: list[dict], path: pathlib.Path, device: str) -> bool:
         )
         if pts:
             ax.plot(*zip(*pts, strict=True), marker, label=name)
-    serial = next(r for r in rows if r["name"].startswith("serial"))
-    ax.axhline(serial["steps_per_s"], color="gray", ls=":", label="serial C MuJoCo trainer")
+    serial = next((r for r in rows if r["name"].startswith("serial")), None)
+    if serial is not None:
+        ax.axhline(serial["steps_per_s"], color="gray", ls=":", label="serial C MuJoCo trainer")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("parallel robots")
@@ -240,12 +245,24 @@ def main(argv: list[str] | None = None) -> int:
         default=3.0,
         help="simulated seconds of each benchmark trial (default 3: 10 decisions)",
     )
-    p.add_argument("--serial-trials", type=int, default=3, help="timed serial trials")
+    p.add_argument(
+        "--serial-trials", type=int, default=3, help="timed serial trials (0: skip the serial run)"
+    )
     p.add_argument("--no-ceiling", action="store_true", help="skip the bare mjx.step runs")
     p.add_argument(
         "--quick",
         action="store_true",
         help="CPU smoke run: sizes 1,2, 0.6 s trials, one serial trial",
+    )
+    tuning = p.add_argument_group("tuning knobs (issue 5; defaults are the package's)")
+    tuning.add_argument("--iterations", type=int, default=None, help="constraint solver iterations")
+    tuning.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations")
+    tuning.add_argument("--unroll", type=int, default=1, help="physics steps per scan iteration")
+    tuning.add_argument(
+        "--matmul-precision",
+        choices=("highest", "default"),
+        default="highest",
+        help="JAX matmul precision (default: highest, as the package sets it)",
     )
     p.add_argument(
         "--out",
@@ -264,14 +281,28 @@ def main(argv: list[str] | None = None) -> int:
         args.trial_time, args.serial_trials = 0.6, 1
     if not sizes or min(sizes) <= 0:
         p.exit(2, "error: --sizes must be positive integers\n")
-    if not 0.3 <= args.trial_time <= 60 or args.serial_trials <= 0:
-        p.exit(2, "error: --trial-time must be in [0.3, 60] s and --serial-trials positive\n")
+    if not 0.3 <= args.trial_time <= 60 or args.serial_trials < 0:
+        p.exit(2, "error: --trial-time must be in [0.3, 60] s and --serial-trials ≥ 0\n")
+    for flag in ("iterations", "ls_iterations"):
+        if getattr(args, flag) is not None and getattr(args, flag) <= 0:
+            p.exit(2, f"error: --{flag.replace('_', '-')} must be a positive integer\n")
+    if args.unroll <= 0:
+        p.exit(2, "error: --unroll must be a positive integer\n")
     if args.out.exists() and args.out.is_dir():
         p.exit(2, f"error: --out {args.out} is a folder; give a .json file path\n")
 
+    jax.config.update("jax_default_matmul_precision", args.matmul_precision)
     base = E.EnvConfig()
+    solver = {
+        k: v
+        for k, v in (("solver_iterations", args.iterations), ("ls_iterations", args.ls_iterations))
+        if v is not None
+    }
     config = dataclasses.replace(
-        base, learner=dataclasses.replace(base.learner, max_trial_time=args.trial_time)
+        base,
+        robot=dataclasses.replace(base.robot, **solver),
+        learner=dataclasses.replace(base.learner, max_trial_time=args.trial_time),
+        unroll=args.unroll,
     )
     device = jax.devices()[0].device_kind
     print(
@@ -279,8 +310,10 @@ def main(argv: list[str] | None = None) -> int:
         f"{config.decisions_per_trial} decisions of {config.physics_steps_per_decision} steps",
         flush=True,
     )
-    rows = [bench_serial(config, args.serial_trials)]
-    print(f"  serial: {rows[0]['steps_per_s']:.3g} steps/s", flush=True)
+    rows = []
+    if args.serial_trials:
+        rows.append(bench_serial(config, args.serial_trials))
+        print(f"  serial: {rows[0]['steps_per_s']:.3g} steps/s", flush=True)
     for b in sizes:
         for fn, name in ((bench_trainer, "MJX trainer"), (bench_ceiling, "bare mjx.step")):
             if fn is bench_ceiling and args.no_ceiling:
@@ -309,6 +342,13 @@ def main(argv: list[str] | None = None) -> int:
         "mujoco": mujoco.__version__,
         "python": platform.python_version(),
         "trial_time_s": args.trial_time,
+        "knobs": {
+            "solver_iterations": config.robot.solver_iterations,
+            "ls_iterations": config.robot.ls_iterations,
+            "unroll": config.unroll,
+            "matmul_precision": args.matmul_precision,
+            "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        },
         "rows": rows,
     }
     args.out.write_text(json.dumps(result, indent=2))

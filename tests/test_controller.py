@@ -265,6 +265,53 @@ def test_modulate_keeps_wrench_and_margin(fns):
         np.testing.assert_array_equal(np.asarray(fns["modulate"](low, u, margin)), low)
 
 
+def test_shift_com_against_numpy(fns):
+    # Independent reference: NumPy's solve on the three support columns (the paper's zeroed
+    # column) where its torques all push, else a dense scan of G τ = w's solution line.
+    rng = np.random.default_rng(4)
+    margin = CP.torque_margin
+    shift = jax.jit(lambda s, g, freed, r, p: ctl.shift_com(CP, RP, s, g, freed, r, p))
+    wrench = jax.jit(lambda s, r, p: ctl.posture_wrench(CP, RP, s, r, p))
+    branches = {"zeroed column": 0, "least load": 0, "infeasible": 0}
+    for k in range(40):
+        freed_leg = RL if k % 2 else RR
+        freed = np.zeros(4, np.float32)
+        freed[freed_leg] = 1.0
+        ref = (CP.bend_roll if freed_leg == RL else -CP.bend_roll, CP.bend_pitch)
+        # the chassis near its bent posture, the pivot anywhere in its range
+        small = rng.uniform(-0.03, 0.03, 4).astype(np.float32)
+        s = random_sensors(rng)._replace(
+            beta=np.float32(rng.uniform(-RP.pivot_range, RP.pivot_range)),
+            roll=np.float32(ref[0] + small[0]),
+            pitch=np.float32(ref[1] + small[1]),
+            roll_rate=small[2],
+            pitch_rate=small[3],
+        )
+        g = np.asarray(fns["G"](s), np.float64)
+        w = np.asarray(wrench(s, *ref), np.float64)
+        tau = np.asarray(shift(s, fns["G"](s), freed, *ref), np.float64)
+        keep = [i for i in range(4) if i != freed_leg]
+        np.testing.assert_allclose(g @ tau, w, atol=2e-3)  # w met (|w| ~ 75 N; float32)
+        three = np.linalg.solve(g[:, keep], w)
+        if three.min() >= margin:
+            branches["zeroed column"] += 1
+            assert abs(tau[freed_leg]) < 1e-4
+            np.testing.assert_allclose(tau[keep], three, atol=1e-4)
+        else:
+            null = np.linalg.svd(g)[2][-1]
+            lam = np.linspace(-50.0, 50.0, 200001)
+            line = np.linalg.pinv(g) @ w + lam[:, None] * null
+            ok = np.all(line[:, keep] >= margin, axis=1)
+            if not ok.any():  # a wrench three pushing legs cannot give (large tilt error)
+                branches["infeasible"] += 1
+                continue
+            branches["least load"] += 1
+            best = np.abs(line[ok, freed_leg]).min()
+            assert abs(abs(tau[freed_leg]) - best) < 1e-3, (tau, best)
+            assert tau[keep].min() > margin - 1e-4
+    assert branches["zeroed column"] >= 5 and branches["least load"] >= 5, branches
+
+
 def test_control_vmapped_equals_one_at_a_time(flat_model, ix):
     rng = np.random.default_rng(4)
     s = random_sensors(rng, (8,))
@@ -468,6 +515,34 @@ def test_com_displacement_frees_a_rear_wheel(bot, driving, action, freed):
     assert np.sign(end_roll) == (1.0 if freed == RL else -1.0)  # ... and away from the freed leg
     assert np.abs(tilts).max() < 0.25  # the robot stays up (rad)
     assert height.min() > 0.25 and height.max() < 0.32  # m, home height 0.285
+
+
+@pytest.mark.parametrize(
+    "pivot, action, freed", [(ctl.PIVOT_LEFT, ctl.FREE_RR, RR), (ctl.PIVOT_RIGHT, ctl.FREE_RL, RL)]
+)
+def test_com_displacement_with_the_pivot_turned_keeps_the_robot_up(
+    bot, driving, pivot, action, freed
+):
+    # The pivot at its limit towards the freed side puts the CoM in front of the diagonal of the
+    # two remaining corner wheels: a zeroed G column alone tipped this robot over (0.67 rad, the
+    # opposite front wheel in the air). The least-load rule keeps it up while the bend moves the
+    # CoM over the triangle, and the freed wheel still ends unloaded.
+    restore(bot, driving)
+    guard = Guard(bot)
+    for _ in range(2400):  # 2.4 s at 0.25 rad/s: β at its ±0.5 rad stop
+        bot.step(pivot)
+        guard(bot)
+    assert abs(abs(bot.d.qpos[bot.ix.pivot_q]) - RP.pivot_range) < 0.05
+    forces = []
+    for k in range(3000):
+        bot.step(action)
+        guard(bot)
+        if k >= 2900:
+            forces.append(bot.wheel_normal_forces())
+    guard.check()  # tilt < 0.35 rad, torques within limits
+    forces = np.mean(forces, axis=0)
+    assert forces[freed] < LEG_WEIGHT + 2.0, forces
+    assert np.all(np.delete(forces, freed) > 3.0), forces  # three wheels on the ground
 
 
 @pytest.mark.parametrize("action, sign", [(ctl.PIVOT_LEFT, 1.0), (ctl.PIVOT_RIGHT, -1.0)])

@@ -294,12 +294,13 @@ def posture_wrench(
     )
 
 
-def _largest_step(base: jax.Array, direction: jax.Array, floor: jax.Array) -> jax.Array:
-    """Largest λ ≥ 0 with base + λ·direction ≥ floor element-wise (inf if unbounded)."""
-    room = jnp.where(
-        direction < 0, (base - floor) / jnp.where(direction < 0, -direction, 1.0), jnp.inf
-    )
-    return jnp.maximum(jnp.min(room), 0.0)
+def _bounds(base: jax.Array, direction: jax.Array, floor: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The interval [lo, hi] of λ with base + λ·direction ≥ floor element-wise."""
+    safe = jnp.where(direction == 0, 1.0, direction)
+    edge = (floor - base) / safe
+    lo = jnp.max(jnp.where(direction > 0, edge, -jnp.inf))
+    hi = jnp.min(jnp.where(direction < 0, edge, jnp.inf))
+    return lo, hi
 
 
 def modulate(tau: jax.Array, u: jax.Array, margin: float) -> jax.Array:
@@ -308,7 +309,8 @@ def modulate(tau: jax.Array, u: jax.Array, margin: float) -> jax.Array:
     w = Gτ is unchanged since Gu = 0; the least-loaded leg of the relieved pair ends at the
     margin. Where a torque is already below the margin, λ = 0.
     """
-    lam = _largest_step(tau, u, jnp.full_like(tau, margin))
+    _, hi = _bounds(tau, u, jnp.full_like(tau, margin))
+    lam = jnp.maximum(hi, 0.0)
     return tau + jnp.where(jnp.isfinite(lam), lam, 0.0) * u
 
 
@@ -318,27 +320,30 @@ def shift_com(
     s: Sensors,
     g: jax.Array,
     freed: jax.Array,
-    w_level: jax.Array,
     roll_ref: jax.Array,
     pitch_ref: jax.Array,
 ) -> jax.Array:
-    """τ ``[4]`` of actions 4/5 (III-C): three legs regulate a bent posture, the freed one rests.
+    """τ ``[4]`` of actions 4/5 (III-C): posture on three legs, the freed one unloaded.
 
-    ``w_level`` is the posture wrench for an upright chassis, which the caller already has.
-
-    The freed leg's column of G is zeroed, so τ = (G·keep)⁺ w gives it no torque. A support leg
-    cannot pull its wheel down, so the bend is taken only as far as every support torque stays
-    at least the margin: τ = τ_level + s (τ_bend − τ_level) with the largest s in [0, 1]; if even
-    the level posture asks a support leg to pull, its torque is held at the margin.
+    The posture is regulated to the bent reference (forward and away from the freed leg).
+    Every τ with G τ = w lies on the line τ = G⁺w + λu₀; the one with no torque on the freed leg
+    is the paper's "column of G set to zero" solution. It is taken whenever the three supporting
+    legs can all still push (τ ≥ margin), which is when the CoM lies above their support
+    triangle. Where it does not yet (the pivot turned towards the freed side puts the diagonal
+    of the two remaining corner wheels in front of the CoM), λ stops at the bound the supports
+    allow: the freed wheel keeps the least load that holds the robot up, and w is still met. A
+    rigid chassis on three legs outside that triangle would fall over its edge; the paper's
+    linear-inverted-pendulum argument assumes the bend has brought the CoM inside first.
     """
-    keep = 1.0 - freed
-    pinv = pseudo_inverse(g * keep)
-    tau_level = pinv @ w_level
-    tau_bend = pinv @ posture_wrench(cp, rp, s, roll_ref, pitch_ref)
-    floor = jnp.where(keep > 0, cp.torque_margin, -jnp.inf)
-    frac = jnp.minimum(_largest_step(tau_level, tau_bend - tau_level, floor), 1.0)
-    tau = tau_level + frac * (tau_bend - tau_level)
-    return jnp.where(keep > 0, jnp.maximum(tau, cp.torque_margin), 0.0)
+    tau0 = pseudo_inverse(g) @ posture_wrench(cp, rp, s, roll_ref, pitch_ref)
+    u = kernel_vector(g)
+    keep = freed == 0
+    free_tau, free_u = jnp.sum(jnp.where(keep, 0.0, tau0)), jnp.sum(jnp.where(keep, 0.0, u))
+    lam_free = -free_tau / jnp.where(free_u == 0, 1.0, free_u)
+    lo, hi = _bounds(tau0, u, jnp.where(keep, cp.torque_margin, -jnp.inf))
+    # If no λ keeps all three supports at the margin (an extreme wrench), hi < lo and hi wins.
+    lam = jnp.minimum(jnp.maximum(lam_free, lo), hi)
+    return tau0 + lam * u
 
 
 def hip_torques(cp: ControlParams, rp: RobotParams, s: Sensors, action: jax.Array) -> jax.Array:
@@ -355,7 +360,7 @@ def hip_torques(cp: ControlParams, rp: RobotParams, s: Sensors, action: jax.Arra
         jnp.zeros(4).at[2].set(jnp.where(free_rl, 1.0, 0.0)).at[3].set(jnp.where(free_rr, 1.0, 0.0))
     )
     roll_ref = jnp.where(free_rl, cp.bend_roll, 0.0) - jnp.where(free_rr, cp.bend_roll, 0.0)
-    shifted = shift_com(cp, rp, s, g, freed, w_level, roll_ref, jnp.asarray(cp.bend_pitch))
+    shifted = shift_com(cp, rp, s, g, freed, roll_ref, jnp.asarray(cp.bend_pitch))
     tau = jnp.where((action == RELIEVE_FR_RL) | (action == RELIEVE_FL_RR), modulated, level)
     tau = jnp.where(free_rl | free_rr, shifted, tau)
     return jnp.clip(tau, -rp.hip_torque, rp.hip_torque)

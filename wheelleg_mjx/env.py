@@ -42,10 +42,13 @@ class EnvConfig:
     learner: LearnerParams = LearnerParams()
     track: scenes.TrainingSpec = scenes.TrainingSpec()
     yaw_max: float = 15.0  # deg; each trial draws its step yaw in [0, yaw_max] (paper IV-C)
+    unroll: int = 1  # physics steps per iteration of the decision's scan (speed only)
 
     def __post_init__(self):
         if not (math.isfinite(self.yaw_max) and 0 <= self.yaw_max <= 90):
             raise ValueError(f"yaw range must lie in [0, 90] degrees, got [0, {self.yaw_max}]")
+        if not (isinstance(self.unroll, int) and self.unroll >= 1):
+            raise ValueError(f"unroll must be a positive integer, got {self.unroll!r}")
         if not self.learner.max_trial_time >= self.learner.decision_period:
             raise ValueError("max trial time must be at least one decision period")
 
@@ -227,7 +230,11 @@ def decide(env: Env, state: EnvState, action: jax.Array) -> tuple[EnvState, Deci
 
     carry0 = state.carry._replace(reward_sum=jnp.zeros((), jnp.float32))
     (data, carry), _ = jax.lax.scan(
-        physics_step, (state.data, carry0), None, length=cfg.physics_steps_per_decision
+        physics_step,
+        (state.data, carry0),
+        None,
+        length=cfg.physics_steps_per_decision,
+        unroll=cfg.unroll,
     )
     speed = data.qvel[0]  # forward velocity of the chassis (world x)
     state = state._replace(
