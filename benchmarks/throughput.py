@@ -138,9 +138,10 @@ def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
 
     def rollout(d):
         step = jax.vmap(lambda d: mjx.step(mx, d))
-        return jax.lax.scan(
+        final, _ = jax.lax.scan(
             lambda d, _: (step(d), None), d, None, length=n, unroll=config.unroll
-        )[0]
+        )
+        return final
 
     t = time.perf_counter()
     compiled = jax.jit(rollout).lower(data).compile()
