@@ -16,10 +16,10 @@ import pytest
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import experiments as X
 from wheelleg_mjx.model import FlatSpec, load_scene, robot, scene_xml
-from wheelleg_mjx.params import ControlParams, LearnerParams, RobotParams
+from wheelleg_mjx.params import ControlParams, RobotParams
 from wheelleg_mjx.serial import SerialRobot
 
-RP, CP, LP = RobotParams(), ControlParams(), LearnerParams()
+RP, CP = RobotParams(), ControlParams()
 OUT = np.array([1.0, 1.0, -1.0, -1.0])  # front legs point forward, rear legs backward
 SIDE = np.array([1.0, -1.0, 1.0, -1.0])  # left legs +, right legs −
 FL, FR, RL, RR = range(4)
@@ -599,11 +599,10 @@ def test_rule_clears_the_block_sooner_than_action_0(track_bot):
         rule["milestones"]["front wheels past block"] < a0["milestones"]["front wheels past block"]
     )
     assert sum(rule["actions"][1:]) > 0  # the rule really used other actions
-    # Bounded: action 0 stays near level; the rule's action 4 on the block tilts it far, so its
-    # bound is the trial's own tip limit.
-    assert a0["max_roll"] < TILT_BOUND and a0["max_pitch"] < TILT_BOUND, a0
-    assert rule["max_roll"] < LP.tip_limit and rule["max_pitch"] < LP.tip_limit, rule
+    # Bounded: neither run tilts the chassis anywhere near tipping (measured: action 0 0.11 rad,
+    # the rule 0.19 rad of roll, the bent posture of actions 3/4 included).
     for r in (a0, rule):
+        assert r["max_roll"] < TILT_BOUND and r["max_pitch"] < TILT_BOUND, r
         assert r["max_drive"] <= RP.wheel_torque + 1e-9
         assert r["max_sea"] <= RP.hip_torque + SEA_SLACK
 
