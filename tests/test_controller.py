@@ -53,6 +53,7 @@ def fns(ix):
         kernel=jax.jit(ctl.kernel_vector),
         modulate=jax.jit(ctl.modulate, static_argnums=2),
         fx=jax.jit(lambda q, v, a: ctl.horizontal_forces(RP, ctl.sense(ix, q, v, a))),
+        fz=jax.jit(lambda q, v, a: ctl.vertical_forces(RP, ctl.sense(ix, q, v, a))),
         sense=jax.jit(lambda q, v, a: ctl.sense(ix, q, v, a)),
     )
 
@@ -370,9 +371,13 @@ def test_horizontal_forces_against_applied_force(hung_model, fns, ix, gravity):
                 mujoco.mj_step(m, d)
             assert np.abs(d.qvel).max() < 1e-3  # quasi-static
             est = np.asarray(fns["fx"](d.qpos, d.qvel, d.act))
+            est_z = np.asarray(fns["fz"](d.qpos, d.qvel, d.act))
             # the applied force in the leg's chassis-half frame (the weld yields a little)
             half = "front_chassis" if leg < 2 else "rear_chassis"
-            fx = float(d.xmat[m.body(half).id].reshape(3, 3).T @ [fx, 0.0, fz] @ [1, 0, 0])
+            local = d.xmat[m.body(half).id].reshape(3, 3).T @ [fx, 0.0, fz]
+            fx = float(local[0])
+            if not gravity:  # the second row of the same statics: f_z, exact likewise
+                assert abs(est_z[leg] - local[2]) < 1e-3 * fz + 1e-3, (leg, local, est_z)
             if gravity:
                 # The legs' own weight (≈ 6 N each, vs 20 N applied) also loads the joints and
                 # eq. (1) reads part of it as wheel force: measured ≈ 3 % of f_x, bound 5 %.
@@ -412,6 +417,12 @@ def test_posture_recovers_from_a_push(bot):
     assert peak[0] > 0.1 and peak[1] > 0.05, peak  # the knock really tilted the chassis
     assert late < 0.01, late  # 2 s later the PD has levelled it (measured ≈ 0.005 rad)
     guard.check()
+
+
+@pytest.fixture(scope="module")
+def step_bot() -> SerialRobot:
+    """A 0.15 m step (the wheel diameter) square across the track, 0.3 m ahead of the front axle."""
+    return SerialRobot(load_scene("step", distance=0.3))
 
 
 @pytest.fixture(scope="module")
@@ -543,6 +554,37 @@ def test_com_displacement_with_the_pivot_turned_keeps_the_robot_up(
     forces = np.mean(forces, axis=0)
     assert forces[freed] < LEG_WEIGHT + 2.0, forces
     assert np.all(np.delete(forces, freed) > 3.0), forces  # three wheels on the ground
+
+
+def test_vertical_force_servo_inverts_the_leg_statics(fns):
+    # τ_b from sea_torque_for_vertical_force, put into the SEA's motor angle, reads back as f_z.
+    rng = np.random.default_rng(6)
+    servo = jax.jit(lambda s, f: ctl.sea_torque_for_vertical_force(RP, s, f))
+    for _ in range(20):
+        s = random_sensors(rng)
+        want = rng.uniform(0.0, 40.0, 4).astype(np.float32)
+        tau_b = np.asarray(servo(s, want), np.float64)
+        theta_m = RP.r_b / RP.r_m * (np.asarray(s.theta_b) + tau_b / RP.sea_stiffness)
+        got = ctl.vertical_forces(RP, s._replace(theta_m=jnp.asarray(theta_m, jnp.float32)))
+        np.testing.assert_allclose(np.asarray(got), want, atol=2e-3)
+
+
+@pytest.mark.parametrize("action, climber", [(ctl.RELIEVE_FR_RL, FR), (ctl.RELIEVE_FL_RR, FL)])
+def test_relieved_front_wheel_climbs_a_wheel_diameter_step(step_bot, action, climber):
+    # Both front wheels meet a 0.15 m step square; relieving one diagonal lets that front wheel
+    # climb the wall by friction (measured: on top within 3 s). Without the vertical force servo
+    # the bent lower segment's spring pressed the relieved wheel down and it never rose.
+    step_bot.reset()
+    guard = Guard(step_bot)
+    z = []
+    for k in range(6000):
+        step_bot.step(ctl.ADVANCE if k < 1800 else action)
+        guard(step_bot)
+        z.append(step_bot.d.xpos[step_bot.ix.wheel_body[climber], 2])
+    guard.check()
+    other = FL if climber == FR else FR
+    assert max(z) > 0.15 + 0.5 * RP.wheel_radius, max(z)  # the centre well above the top
+    assert step_bot.d.xpos[step_bot.ix.wheel_body[other], 2] < RP.wheel_radius + 0.01
 
 
 @pytest.mark.parametrize("action, sign", [(ctl.PIVOT_LEFT, 1.0), (ctl.PIVOT_RIGHT, -1.0)])

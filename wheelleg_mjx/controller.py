@@ -200,6 +200,35 @@ def horizontal_forces(rp: RobotParams, s: Sensors) -> jax.Array:
     return OUTWARD * along_leg
 
 
+def vertical_forces(rp: RobotParams, s: Sensors) -> jax.Array:
+    """f_z ``[4]``: the ground's vertical force on each wheel, in N, from the same leg statics.
+
+    Eq. (1) is the first row of the leg's static inverse (τ_b, τ_c) → (f_x, f_z); this is the
+    second: f_z = (L_c cos θ_c τ_b − L_b sin θ_b τ_c) / (L_b L_c cos(θ_b − θ_c)).
+    """
+    lb, lc = rp.upper_length, rp.leg_height
+    tau_b = sea_torque(rp, s.theta_m, s.theta_b)
+    tau_c = lower_spring_torque(rp, s.theta_c)
+    return (lc * jnp.cos(s.theta_c) * tau_b - lb * jnp.sin(s.theta_b) * tau_c) / (
+        lb * lc * jnp.cos(s.theta_b - s.theta_c)
+    )
+
+
+def sea_torque_for_vertical_force(rp: RobotParams, s: Sensors, f_z: jax.Array) -> jax.Array:
+    """τ_b ``[4]`` that gives the vertical wheel forces ``f_z`` under the sensed τ_c (III-A).
+
+    The inverse of :func:`vertical_forces` in τ_b: the paper's "vertical projected force
+    servoing". A wheel pushed back by an obstacle bends the lower segment, and the k_h springs'
+    torque τ_c then loads the wheel by −L_b sin θ_b τ_c / (L_b L_c cos(θ_b − θ_c)); the SEA
+    torque subtracts it, so that a relieved wheel is relieved even while it pushes on a wall.
+    """
+    lb, lc = rp.upper_length, rp.leg_height
+    tau_c = lower_spring_torque(rp, s.theta_c)
+    return (f_z * lb * lc * jnp.cos(s.theta_b - s.theta_c) + lb * jnp.sin(s.theta_b) * tau_c) / (
+        lc * jnp.cos(s.theta_c)
+    )
+
+
 def wheel_positions(rp: RobotParams, s: Sensors) -> jax.Array:
     """Horizontal positions ``[4, 2]`` (x, y) of the wheel axles in the chassis mean frame."""
     x_half = OUTWARD * (
@@ -414,7 +443,9 @@ def control(
     action: jax.Array,
 ) -> tuple[jax.Array, ControllerState]:
     """Actuator commands ``[nu]`` for one physics step, and the controller's next state."""
-    tau = hip_torques(cp, rp, s, action)
+    # G's torques are the vertical forces times L_b cos θ_b (wrench_matrix); realise those forces.
+    f_z = hip_torques(cp, rp, s, action) / (rp.upper_length * jnp.cos(s.theta_b))
+    tau = jnp.clip(sea_torque_for_vertical_force(rp, s, f_z), -rp.hip_torque, rp.hip_torque)
     state = pivot_reference(cp, rp, s, state, action)
     ctrl = jnp.zeros(ix.nu)
     ctrl = ctrl.at[np.array(ix.sea)].set(sea_motor_speeds(cp, rp, s, tau))
