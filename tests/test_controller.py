@@ -628,21 +628,25 @@ def track_bot() -> SerialRobot:
     return SerialRobot(load_scene("training", yaw=0))
 
 
-EXPERIMENT_SECONDS = 19.2  # s: the rule clears the block at ≈ 18 s, action 0 at ≈ 25 s
+A0_SECONDS = 19.2  # s: action 0 clears the block only at ≈ 24 s
+RULE_SECONDS = 36.0  # s: the rule clears the block at ≈ 10 s and has all wheels up at ≈ 33 s
 
 
-def test_rule_clears_the_block_sooner_than_action_0(track_bot):
-    a0 = X.run_experiment("action 0 only", EXPERIMENT_SECONDS, 0.0, track_bot)
-    rule = X.run_experiment("eq. (1) rule", EXPERIMENT_SECONDS, 0.0, track_bot)
+def test_rule_crosses_the_track_where_action_0_gets_stuck(track_bot):
+    a0 = X.run_experiment("action 0 only", A0_SECONDS, 0.0, track_bot)
+    rule = X.run_experiment("eq. (1) rule", RULE_SECONDS, 0.0, track_bot)
     t_rule = rule["milestones"]["rear wheels past block"]
-    assert t_rule is not None, rule
+    assert t_rule is not None and t_rule < A0_SECONDS, rule
     assert a0["milestones"]["rear wheels past block"] is None, a0
     assert (
         rule["milestones"]["front wheels past block"] < a0["milestones"]["front wheels past block"]
     )
+    # The paper's success: all four wheels on the wheel-diameter step, which action 0 never
+    # gives (it stalls at the step's foot: `python -m wheelleg_mjx.experiments`, 40 s).
+    assert rule["milestones"]["all wheels on step"] is not None, rule
     assert sum(rule["actions"][1:]) > 0  # the rule really used other actions
-    # Bounded: neither run tilts the chassis anywhere near tipping (measured: action 0 0.11 rad,
-    # the rule 0.19 rad of roll, the bent posture of actions 3/4 included).
+    # Bounded: neither run tilts the chassis anywhere near tipping (measured: action 0 0.07 rad,
+    # the rule 0.24 rad of roll, the bent posture of actions 3/4 included).
     for r in (a0, rule):
         assert r["max_roll"] < TILT_BOUND and r["max_pitch"] < TILT_BOUND, r
         assert r["max_drive"] <= RP.wheel_torque + 1e-9

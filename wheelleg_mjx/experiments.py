@@ -33,22 +33,45 @@ def advance_only(info: StepInfo | None, robot: SerialRobot) -> int:
     return ctl.ADVANCE
 
 
-def force_rule(info: StepInfo | None, robot: SerialRobot) -> int:
-    """A hand-written rule on the filtered eq. (1) forces (threshold ``THRESHOLD`` N)."""
-    if info is None:
-        return ctl.ADVANCE
-    fx = info.fx
-    lo = int(np.argmin(fx))
-    if fx[lo] > -THRESHOLD:
-        return ctl.ADVANCE
-    if lo < 2:  # a front wheel is held back
-        if fx[0] < -THRESHOLD and fx[1] < -THRESHOLD and abs(info.beta) < 0.35:
-            return ctl.PIVOT_LEFT
-        return ctl.RELIEVE_FR_RL if lo == 1 else ctl.RELIEVE_FL_RR
-    return ctl.FREE_RL if lo == 2 else ctl.FREE_RR
+class ForceRule:
+    """A hand-written rule on the filtered eq. (1) forces (threshold ``THRESHOLD`` N).
+
+    Every decision: lo = argmin f_x. If f_x[lo] > −THRESHOLD, action 0. A front wheel held
+    back: action 5 (pivot left) when both front wheels are held and |β| < 0.35, else relieve
+    the diagonal of the held wheel (action 1 for FR, 2 for FL). A rear wheel held back: free it
+    (action 3 for RL, 4 for RR) and keep freeing it while it is still held (f_x below
+    −THRESHOLD/2), even if the other rear wheel meets a larger force meanwhile: a rear wheel
+    half-way up the step's edge pushes less than the one still at its foot, and turning away
+    from it drops it back down. That one remembered choice is the rule's only state.
+    """
+
+    def __init__(self):
+        self.rear: int | None = None
+
+    def __call__(self, info: StepInfo | None, robot: SerialRobot) -> int:
+        if info is None:
+            self.rear = None
+            return ctl.ADVANCE
+        fx = info.fx
+        if self.rear is not None and fx[self.rear] < -THRESHOLD / 2:
+            return ctl.FREE_RL if self.rear == 2 else ctl.FREE_RR
+        self.rear = None
+        lo = int(np.argmin(fx))
+        if fx[lo] > -THRESHOLD:
+            return ctl.ADVANCE
+        if lo < 2:  # a front wheel is held back
+            if fx[0] < -THRESHOLD and fx[1] < -THRESHOLD and abs(info.beta) < 0.35:
+                return ctl.PIVOT_LEFT
+            return ctl.RELIEVE_FR_RL if lo == 1 else ctl.RELIEVE_FL_RR
+        self.rear = lo
+        return ctl.FREE_RL if lo == 2 else ctl.FREE_RR
 
 
-POLICIES: dict[str, Policy] = {"action 0 only": advance_only, "eq. (1) rule": force_rule}
+# Each experiment builds a fresh policy (the rule carries state between decisions).
+POLICIES: dict[str, Callable[[], Policy]] = {
+    "action 0 only": lambda: advance_only,
+    "eq. (1) rule": ForceRule,
+}
 
 
 def _roll_pitch(qpos: np.ndarray, beta: float) -> tuple[float, float]:
@@ -110,12 +133,13 @@ def run_experiment(
     """Run ``policy`` for ``seconds`` simulated on the training track with the step at ``yaw``.
 
     ``policy(info, robot) -> action`` is called every decision period (``info`` is None at the
-    first one), or a name of :data:`POLICIES`. A ``robot`` built on the same track may be passed
-    to reuse its compiled step. Returns max x, max |y|, max |roll|, |pitch|, the largest drive
-    and SEA torques, the actions' histogram and the milestone times (s, or None if not reached).
+    first one), or a name of :data:`POLICIES` (a fresh one is built). A ``robot`` built on the
+    same track may be passed to reuse its compiled step. Returns max x, max |y|, max |roll|,
+    |pitch|, the largest drive and SEA torques, the actions' histogram and the milestone times
+    (s, or None if not reached).
     """
     if isinstance(policy, str):
-        policy = POLICIES[policy]
+        policy = POLICIES[policy]()
     robot = robot or SerialRobot(load_scene("training", yaw=yaw))
     robot.reset()
     log: dict[str, Any] = dict(
@@ -232,16 +256,16 @@ def main(argv: list[str] | None = None) -> int:
         "--seconds",
         type=_positive_seconds,
         default=None,
-        help="simulated seconds of each run (default: 40 for action 0, 25 for the rule)",
+        help="simulated seconds of each run (default: 40 each)",
     )
     p.add_argument("--yaw", type=_yaw, default=0.0, help="step yaw in degrees, [0, 90]")
     args = p.parse_args(argv)
     robot = SerialRobot(load_scene("training", yaw=args.yaw))
-    durations = {"action 0 only": 40.0, "eq. (1) rule": 25.0}
+    durations = {"action 0 only": 40.0, "eq. (1) rule": 40.0}
     results = {}
     for name, default in durations.items():
         seconds = args.seconds if args.seconds is not None else default
-        results[name] = run_experiment(POLICIES[name], seconds, args.yaw, robot)
+        results[name] = run_experiment(name, seconds, args.yaw, robot)
     print(report(results, args.yaw))
     return 0
 
