@@ -20,6 +20,13 @@ Action ids are 0-based (paper action k is id k − 1). In the robot's own frame:
  6    7              pivot rotation, β decreasing (front half turns right)
 ====  =============  ==========================================================================
 
+Every action computes a torque distribution τ with w = Gτ, G counting each hip torque as the
+vertical wheel force τ / (L_b cos θ_b) it gives with a straight lower segment. :func:`control`
+then realises those vertical forces through the leg's full statics under the sensed
+lower-spring torque (:func:`sea_torque_for_vertical_force`, the paper's "vertical projected
+force servoing"), so that a wheel pushed back by an obstacle keeps the vertical load its action
+asks for: a relieved wheel stays relieved while it pushes on a wall.
+
 The learner picks actions in the symmetric frame of eq. (7) and maps them to these physical ids
 with :func:`wheelleg_mjx.symmetry.physical_action` (pairs (1,2), (3,4), (5,6) swap when β < 0).
 """
