@@ -225,8 +225,9 @@ class ControlParams:
     torque_margin: float = _p(
         0.02,
         "N·m",
-        "assumed: just positive, as the paper asks (≈0.15 N of wheel load); 0.15 N·m already "
-        "keeps a relieved wheel from climbing a wheel-diameter step",
+        "assumed: just positive, as the paper asks (≈0.15 N of wheel load); measured with the "
+        "vertical force servo: a relieved front wheel climbs the wheel-diameter step at 0.02 "
+        "and 0.15 N·m (in 2.8 and 3.6 s), not at 0.5",
         "least hip torque kept by actions 2-3",
     )
     bend_pitch: float = _p(
