@@ -228,7 +228,7 @@ class ControlParams:
         "assumed: just positive, as the paper asks (≈0.15 N of wheel load); measured with the "
         "vertical force servo: a relieved front wheel climbs the wheel-diameter step at 0.02 "
         "and 0.15 N·m (in 2.8 and 3.6 s), not at 0.5",
-        "least hip torque kept by actions 2-3",
+        "least hip torque of a relieved leg (actions 2-3) and of a supporting leg (actions 4-5)",
     )
     bend_pitch: float = _p(
         0.12,
