@@ -19,7 +19,6 @@ trainer's fraction of (4). Prints a table, writes JSON and a log-log plot.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -38,6 +37,7 @@ from mujoco import mjx  # noqa: E402
 
 from wheelleg_mjx import env as E  # noqa: E402
 from wheelleg_mjx import train as T  # noqa: E402
+from wheelleg_mjx.cli import Parser  # noqa: E402
 from wheelleg_mjx.serial import SerialTrainer  # noqa: E402
 
 PAPER_TRIALS = 500
@@ -232,7 +232,7 @@ def plot(rows: list[dict], path: pathlib.Path, device: str) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = Parser(prog="benchmarks/throughput.py", description=__doc__.splitlines()[0])
     p.add_argument(
         "--sizes",
         type=str,
@@ -277,20 +277,20 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     except ValueError:
-        p.exit(2, f"error: --sizes must be comma-separated integers, got {args.sizes!r}\n")
+        p.error(f"--sizes must be comma-separated integers, got {args.sizes!r}")
     if args.quick:
         args.trial_time, args.serial_trials = 0.6, 1
     if not sizes or min(sizes) <= 0:
-        p.exit(2, "error: --sizes must be positive integers\n")
+        p.error("--sizes must be positive integers")
     if not 0.3 <= args.trial_time <= 60 or args.serial_trials < 0:
-        p.exit(2, "error: --trial-time must be in [0.3, 60] s and --serial-trials ≥ 0\n")
+        p.error("--trial-time must be in [0.3, 60] s and --serial-trials ≥ 0")
     for flag in ("iterations", "ls_iterations"):
         if getattr(args, flag) is not None and getattr(args, flag) <= 0:
-            p.exit(2, f"error: --{flag.replace('_', '-')} must be a positive integer\n")
+            p.error(f"--{flag.replace('_', '-')} must be a positive integer")
     if args.unroll <= 0:
-        p.exit(2, "error: --unroll must be a positive integer\n")
+        p.error("--unroll must be a positive integer")
     if args.out.exists() and args.out.is_dir():
-        p.exit(2, f"error: --out {args.out} is a folder; give a .json file path\n")
+        p.error(f"--out {args.out} is a folder; give a .json file path")
 
     jax.config.update("jax_default_matmul_precision", args.matmul_precision)
     base = E.EnvConfig()

@@ -7,6 +7,8 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
 ROOT = pathlib.Path(__file__).parents[1]
 
 
@@ -44,11 +46,24 @@ def test_quick_benchmark_reports_every_row(tmp_path):
     assert "× serial" in r.stdout and result["device"]
 
 
-def test_bad_sizes_are_refused():
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--sizes", "0,4"], "--sizes"),
+        (["--sizes", "a"], "--sizes"),
+        (["--iterations", "0"], "--iterations"),
+        (["--iterations", "abc"], "--iterations"),
+        (["--unroll", "0"], "--unroll"),
+        (["--matmul-precision", "tf32"], "--matmul-precision"),
+    ],
+)
+def test_bad_flags_are_refused_in_one_line(args, message):
     r = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "throughput.py"), "--sizes", "0,4"],
+        [sys.executable, str(ROOT / "benchmarks" / "throughput.py"), *args],
         capture_output=True,
         text=True,
         timeout=120,
     )
-    assert r.returncode == 2 and "--sizes" in r.stderr and "Traceback" not in r.stderr
+    lines = [x for x in r.stderr.strip().splitlines() if "warp" not in x]  # MJX's import notes
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
+    assert len(lines) == 1, r.stderr

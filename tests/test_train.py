@@ -163,6 +163,8 @@ def test_help_explains_every_flag():
         (["--yaw-max", "120"], "--yaw-max must lie in [0, 90]"),
         (["--temperature", "-1"], "--temperature must be >= 0"),
         (["--max-trial-time", "0"], "--max-trial-time must be in"),
+        (["--num-envs", "abc"], "invalid int value"),  # argparse's own errors: one line too
+        (["--no-such-flag"], "unrecognized arguments"),
     ],
 )
 def test_bad_flags_give_one_line_and_exit_2(args, message):

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from wheelleg_mjx import controller as ctl
+from wheelleg_mjx.cli import Parser
 from wheelleg_mjx.model import TrainingSpec, load_scene
 from wheelleg_mjx.params import RobotParams
 from wheelleg_mjx.serial import SerialRobot, StepInfo
@@ -244,14 +245,8 @@ def _yaw(text: str) -> float:
     return v
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, exit 2, no usage dump
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
 def main(argv: list[str] | None = None) -> int:
-    p = _Parser(prog="python -m wheelleg_mjx.experiments", description=__doc__)
+    p = Parser(prog="python -m wheelleg_mjx.experiments", description=__doc__)
     p.add_argument(
         "--seconds",
         type=_positive_seconds,

@@ -28,6 +28,7 @@ import numpy as np
 
 from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
+from wheelleg_mjx.cli import Parser
 from wheelleg_mjx.params import LearnerParams
 
 CONFIG_FILE = "config.json"
@@ -443,7 +444,7 @@ def _append(out: pathlib.Path, row: dict[str, Any]) -> None:
 def _parser() -> argparse.ArgumentParser:
     d = TrainConfig()
     lp = d.env.learner
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="python -m wheelleg_mjx.train",
         description="Learn obstacle negotiation with many MJX robots in parallel "
         "(Bouton et al., ICRA 2017). Runs on the GPU when JAX finds one.",
