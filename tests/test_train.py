@@ -24,9 +24,11 @@ ENV = dataclasses.replace(E.EnvConfig(), learner=LEARNER)
 CONFIG = T.TrainConfig(env=ENV, num_envs=2, trials=4, seed=3)
 
 
-def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+def run_cli(
+    *args: str, timeout: float = 300, module: str = "wheelleg_mjx.train"
+) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "wheelleg_mjx.train", *args],
+        [sys.executable, "-m", module, *args],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -196,3 +198,29 @@ def test_resume_of_a_corrupt_checkpoint_is_refused(full_run, tmp_path):
     r = run_cli("--resume", str(dst), timeout=300)
     assert r.returncode == 2, r.stderr[-2000:]
     assert "cannot read the checkpoint" in r.stderr and "Traceback" not in r.stderr
+
+
+def run_serial_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return run_cli(*args, timeout=timeout, module="wheelleg_mjx.serial")
+
+
+def test_serial_cli_runs_trials():
+    r = run_serial_cli("--trials", "2", "--max-trial-time", "0.6")
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = [x for x in r.stdout.strip().splitlines() if "warp" not in x]  # MJX's import notes
+    assert lines[0].startswith("trial 1/2: ") and lines[1].startswith("trial 2/2: ")
+    assert lines[-1].startswith("2 trials in ") and "timeout" in lines[-1]
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--trials", "0"], "--trials must be a positive integer"),
+        (["--max-trial-time", "nan"], "--max-trial-time must be in"),
+        (["--seed", "x"], "invalid int value"),
+    ],
+)
+def test_serial_cli_bad_flags(args, message):
+    r = run_serial_cli(*args, timeout=120)
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -8,6 +8,11 @@ serial baseline of ``benchmarks/throughput.py`` all run through it.
 
 from __future__ import annotations
 
+import collections
+import dataclasses
+import math
+import sys
+import time
 from typing import Any, NamedTuple
 
 import jax
@@ -18,7 +23,9 @@ import numpy as np
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
+from wheelleg_mjx.cli import Parser
 from wheelleg_mjx.model import LEG_NAMES, scenes
+from wheelleg_mjx.params import LearnerParams
 
 
 class StepInfo(NamedTuple):
@@ -198,3 +205,46 @@ class _Arrays(NamedTuple):
     qvel: Any
     act: Any
     xpos: Any
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m wheelleg_mjx.serial``: the paper's own setting, one trial after another."""
+    p = Parser(
+        prog="python -m wheelleg_mjx.serial",
+        description="Serial Q-learning in C MuJoCo on one CPU core (the paper's setting): one "
+        "robot, one trial after another, the same controller and learner as the MJX trainer.",
+    )
+    lp = LearnerParams()
+    p.add_argument("--trials", type=int, default=500, help="trials to run (default 500)")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    p.add_argument(
+        "--max-trial-time",
+        type=float,
+        default=lp.max_trial_time,
+        help=f"seconds before a trial ends as a time-out (default {lp.max_trial_time})",
+    )
+    args = p.parse_args(argv)
+    if args.trials <= 0:
+        p.error(f"--trials must be a positive integer, got {args.trials}")
+    if not (math.isfinite(args.max_trial_time) and 0.3 <= args.max_trial_time <= 3600):
+        p.error(f"--max-trial-time must be in [0.3, 3600] s, got {args.max_trial_time}")
+    config = E.EnvConfig(learner=dataclasses.replace(lp, max_trial_time=args.max_trial_time))
+    trainer = SerialTrainer(config, seed=args.seed)
+    counts: collections.Counter[str] = collections.Counter()
+    start = time.perf_counter()
+    for k in range(args.trials):
+        res = trainer.trial(lp.temperature)
+        counts[res["outcome"]] += 1
+        print(
+            f"trial {k + 1}/{args.trials}: {res['outcome']} at x = {trainer.robot.d.qpos[0]:.2f} m "
+            f"(step yaw {res['yaw']:.1f}°), mean reward {res['mean_reward']:.4f} m²/s², "
+            f"{time.perf_counter() - start:.0f} s",
+            flush=True,
+        )
+    summary = ", ".join(f"{n} {name}" for name, n in sorted(counts.items()))
+    print(f"{args.trials} trials in {time.perf_counter() - start:.0f} s: {summary}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
