@@ -160,9 +160,8 @@ def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
 
 def derive(rows: list[dict], config: E.EnvConfig) -> None:
     """Add decisions/s, trials/s, projected wall time, speed-up and fraction of the ceiling."""
-    steps_per_trial = config.physics_steps_per_decision * round(
-        T.TrainConfig().env.learner.max_trial_time / config.learner.decision_period
-    )
+    full = E.EnvConfig()  # the package's full-length trial, not the benchmark's short one
+    steps_per_trial = full.decisions_per_trial * full.physics_steps_per_decision
     serial = next((r for r in rows if r["name"].startswith("serial")), None)
     ceiling = {r["num_envs"]: r["steps_per_s"] for r in rows if r["name"] == "bare mjx.step"}
     for r in rows:

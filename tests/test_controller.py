@@ -271,7 +271,11 @@ def test_shift_com_against_numpy(fns):
     # column) where its torques all push, else a dense scan of G τ = w's solution line.
     rng = np.random.default_rng(4)
     margin = CP.torque_margin
-    shift = jax.jit(lambda s, g, freed, r, p: ctl.shift_com(CP, RP, s, g, freed, r, p))
+    shift = jax.jit(
+        lambda s, g, freed, r, p: ctl.shift_com(
+            CP, RP, s, ctl.pseudo_inverse(g), ctl.kernel_vector(g), freed, r, p
+        )
+    )
     wrench = jax.jit(lambda s, r, p: ctl.posture_wrench(CP, RP, s, r, p))
     branches = {"zeroed column": 0, "least load": 0, "infeasible": 0}
     for k in range(40):

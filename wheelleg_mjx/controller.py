@@ -354,12 +354,15 @@ def shift_com(
     cp: ControlParams,
     rp: RobotParams,
     s: Sensors,
-    g: jax.Array,
+    pinv: jax.Array,
+    u: jax.Array,
     freed: jax.Array,
     roll_ref: jax.Array,
     pitch_ref: jax.Array,
 ) -> jax.Array:
     """τ ``[4]`` of actions 4/5 (III-C): posture on three legs, the freed one unloaded.
+
+    ``pinv`` = G⁺ and ``u`` = u₀ (:func:`kernel_vector`) of the current G, which the caller has.
 
     The posture is regulated to the bent reference (forward and away from the freed leg).
     Every τ with G τ = w lies on the line τ = G⁺w + λu₀; the one with no torque on the freed leg
@@ -371,8 +374,7 @@ def shift_com(
     rigid chassis on three legs outside that triangle would fall over its edge; the paper's
     linear-inverted-pendulum argument assumes the bend has brought the CoM inside first.
     """
-    tau0 = pseudo_inverse(g) @ posture_wrench(cp, rp, s, roll_ref, pitch_ref)
-    u = kernel_vector(g)
+    tau0 = pinv @ posture_wrench(cp, rp, s, roll_ref, pitch_ref)
     keep = freed == 0
     free_tau, free_u = jnp.sum(jnp.where(keep, 0.0, tau0)), jnp.sum(jnp.where(keep, 0.0, u))
     lam_free = -free_tau / jnp.where(free_u == 0, 1.0, free_u)
@@ -386,17 +388,18 @@ def hip_torques(cp: ControlParams, rp: RobotParams, s: Sensors, action: jax.Arra
     """Desired SEA torques τ ``[4]`` for ``action`` (sections III-A to III-C)."""
     g = wrench_matrix(rp, s)
     w_level = posture_wrench(cp, rp, s, jnp.zeros(()), jnp.zeros(()))
-    level = pseudo_inverse(g) @ w_level
+    pinv, u = pseudo_inverse(g), kernel_vector(g)  # once per step, shared by actions 1-5
+    level = pinv @ w_level
     # Actions 2/3: move τ along ker(G) towards the relieved diagonal.
     sign = jnp.where(action == RELIEVE_FR_RL, 1.0, -1.0)
-    modulated = modulate(level, sign * kernel_vector(g), cp.torque_margin)
+    modulated = modulate(level, sign * u, cp.torque_margin)
     # Actions 4/5: bend forward and away from the freed rear leg, posture on three legs.
     free_rl, free_rr = action == FREE_RL, action == FREE_RR
     freed = (
         jnp.zeros(4).at[2].set(jnp.where(free_rl, 1.0, 0.0)).at[3].set(jnp.where(free_rr, 1.0, 0.0))
     )
     roll_ref = jnp.where(free_rl, cp.bend_roll, 0.0) - jnp.where(free_rr, cp.bend_roll, 0.0)
-    shifted = shift_com(cp, rp, s, g, freed, roll_ref, jnp.asarray(cp.bend_pitch))
+    shifted = shift_com(cp, rp, s, pinv, u, freed, roll_ref, jnp.asarray(cp.bend_pitch))
     tau = jnp.where((action == RELIEVE_FR_RL) | (action == RELIEVE_FL_RR), modulated, level)
     tau = jnp.where(free_rl | free_rr, shifted, tau)
     return jnp.clip(tau, -rp.hip_torque, rp.hip_torque)

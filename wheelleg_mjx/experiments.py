@@ -24,6 +24,7 @@ BLOCK_CLEAR = BLOCK_FAR + RP.wheel_radius  # m, a wheel centre past this has lef
 STEP_NEAR = RP.wheelbase / 2 + TRACK.step_distance  # m, step's near face on the centreline
 STEP_TOP = TRACK.height  # m, step height
 THRESHOLD = 4.0  # N, |f_x| above which the rule sees a wheel as held back
+PIVOT_LEAD = 0.35  # rad, |β| up to which the rule turns the pivot when both front wheels are held
 MAX_SECONDS = 600.0
 
 Policy = Callable[[StepInfo | None, SerialRobot], int]
@@ -38,7 +39,7 @@ class ForceRule:
     """A hand-written rule on the filtered eq. (1) forces (threshold ``THRESHOLD`` N).
 
     Every decision: lo = argmin f_x. If f_x[lo] > −THRESHOLD, action 0. A front wheel held
-    back: action 5 (pivot left) when both front wheels are held and |β| < 0.35, else relieve
+    back: action 5 (pivot left) when both front wheels are held and |β| < PIVOT_LEAD, else relieve
     the diagonal of the held wheel (action 1 for FR, 2 for FL). A rear wheel held back: free it
     (action 3 for RL, 4 for RR) and keep freeing it while it is still held (f_x below
     −THRESHOLD/2), even if the other rear wheel meets a larger force meanwhile: a rear wheel
@@ -61,7 +62,7 @@ class ForceRule:
         if fx[lo] > -THRESHOLD:
             return ctl.ADVANCE
         if lo < 2:  # a front wheel is held back
-            if fx[0] < -THRESHOLD and fx[1] < -THRESHOLD and abs(info.beta) < 0.35:
+            if fx[0] < -THRESHOLD and fx[1] < -THRESHOLD and abs(info.beta) < PIVOT_LEAD:
                 return ctl.PIVOT_LEFT
             return ctl.RELIEVE_FR_RL if lo == 1 else ctl.RELIEVE_FL_RR
         self.rear = lo

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import math
 import sys
 import time
 from typing import Any, NamedTuple
@@ -23,7 +22,7 @@ import numpy as np
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
-from wheelleg_mjx.cli import Parser
+from wheelleg_mjx.cli import Parser, max_trial_time_error
 from wheelleg_mjx.model import LEG_NAMES, scenes
 from wheelleg_mjx.params import LearnerParams
 
@@ -226,8 +225,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.trials <= 0:
         p.error(f"--trials must be a positive integer, got {args.trials}")
-    if not (math.isfinite(args.max_trial_time) and 0.3 <= args.max_trial_time <= 3600):
-        p.error(f"--max-trial-time must be in [0.3, 3600] s, got {args.max_trial_time}")
+    if (problem := max_trial_time_error(args.max_trial_time)) is not None:
+        p.error(problem)
     config = E.EnvConfig(learner=dataclasses.replace(lp, max_trial_time=args.max_trial_time))
     trainer = SerialTrainer(config, seed=args.seed)
     counts: collections.Counter[str] = collections.Counter()

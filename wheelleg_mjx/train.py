@@ -28,7 +28,7 @@ import numpy as np
 
 from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
-from wheelleg_mjx.cli import Parser
+from wheelleg_mjx.cli import Parser, max_trial_time_error
 from wheelleg_mjx.params import LearnerParams
 
 CONFIG_FILE = "config.json"
@@ -527,8 +527,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         raise UsageError(f"--yaw-max must lie in [0, 90] degrees, got {args.yaw_max}")
     if not (math.isfinite(args.temperature) and args.temperature >= 0):
         raise UsageError(f"--temperature must be >= 0, got {args.temperature}")
-    if not (math.isfinite(args.max_trial_time) and 0.3 <= args.max_trial_time <= 3600):
-        raise UsageError(f"--max-trial-time must be in [0.3, 3600] s, got {args.max_trial_time}")
+    if (problem := max_trial_time_error(args.max_trial_time)) is not None:
+        raise UsageError(problem)
     learner = dataclasses.replace(
         d.env.learner, temperature=args.temperature, max_trial_time=args.max_trial_time
     )
