@@ -310,11 +310,39 @@ def main(argv: list[str] | None = None) -> int:
         f"{config.decisions_per_trial} decisions of {config.physics_steps_per_decision} steps",
         flush=True,
     )
-    rows = []
+    rows: list[dict] = []
+
+    def save() -> None:
+        """Write what has been measured so far: a sweep cut short still leaves its rows."""
+        derive(rows, config)
+        result = {
+            "device": device,
+            "platform": jax.devices()[0].platform,
+            "date": time.strftime("%Y-%m-%d %H:%M"),
+            "command": " ".join(sys.argv),
+            "jax": jax.__version__,
+            "mujoco": mujoco.__version__,
+            "python": platform.python_version(),
+            "trial_time_s": args.trial_time,
+            "knobs": {
+                "solver_iterations": config.robot.solver_iterations,
+                "ls_iterations": config.robot.ls_iterations,
+                "unroll": config.unroll,
+                "matmul_precision": args.matmul_precision,
+                "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            },
+            "rows": rows,
+        }
+        args.out.write_text(json.dumps(result, indent=2))
+
     if args.serial_trials:
         rows.append(bench_serial(config, args.serial_trials))
         print(f"  serial: {rows[0]['steps_per_s']:.3g} steps/s", flush=True)
+        save()
+    out_of_memory = False
     for b in sizes:
+        if out_of_memory:
+            break
         for fn, name in ((bench_trainer, "MJX trainer"), (bench_ceiling, "bare mjx.step")):
             if fn is bench_ceiling and args.no_ceiling:
                 continue
@@ -330,28 +358,10 @@ def main(argv: list[str] | None = None) -> int:
                     raise
                 rows.append({"name": name, "num_envs": b, "error": "out of device memory"})
                 print(f"  {name} @ {b}: out of device memory; stopping the sweep", flush=True)
-                sizes = []
+                out_of_memory = True
                 break
-    derive(rows, config)
-    result = {
-        "device": device,
-        "platform": jax.devices()[0].platform,
-        "date": time.strftime("%Y-%m-%d %H:%M"),
-        "command": " ".join(sys.argv),
-        "jax": jax.__version__,
-        "mujoco": mujoco.__version__,
-        "python": platform.python_version(),
-        "trial_time_s": args.trial_time,
-        "knobs": {
-            "solver_iterations": config.robot.solver_iterations,
-            "ls_iterations": config.robot.ls_iterations,
-            "unroll": config.unroll,
-            "matmul_precision": args.matmul_precision,
-            "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        },
-        "rows": rows,
-    }
-    args.out.write_text(json.dumps(result, indent=2))
+            finally:
+                save()
     print(table(rows))
     png = args.out.with_suffix(".png")
     print(f"wrote {args.out}" + (f" and {png}" if plot(rows, png, device) else " (no matplotlib)"))

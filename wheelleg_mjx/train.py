@@ -105,6 +105,7 @@ class RoundMetrics(NamedTuple):
     action_counts: jax.Array  # [7] physical actions taken in learning decisions
     progress_sum: jax.Array  # sum over robots of the furthest x reached (m)
     alpha: jax.Array  # α at the end of the round
+    final_outcomes: jax.Array  # [B] int32, how each robot's trial ended (env.OUTCOME_NAMES)
 
 
 class Trainer(NamedTuple):
@@ -128,13 +129,32 @@ def init_train_state(trainer: Trainer, seed: int) -> TrainState:
     )
 
 
-def _report_decision(k, n, running) -> None:
-    """Progress inside a long round (called from the jitted scan 40 times a round)."""
-    print(
-        f"  ... decision {int(k)}/{int(n)} of the round, {int(running)} robots still running",
-        file=sys.stderr,
-        flush=True,
-    )
+class _Progress:
+    """Prints progress inside a long round (called from the jitted scan 40 times a round).
+
+    Under a ``vmap`` over ``group`` independent runs (:mod:`wheelleg_mjx.reproduce`) the
+    callback runs once per run and report; the calls of one report are summed into one line.
+    """
+
+    def __init__(self) -> None:
+        self.group = 1
+        self._k, self._calls, self._running = -1, 0, 0
+
+    def __call__(self, k, n, running) -> None:
+        if int(k) != self._k:
+            self._k, self._calls, self._running = int(k), 0, 0
+        self._calls += 1
+        self._running += int(running)
+        if self._calls == self.group:
+            print(
+                f"  ... decision {int(k)}/{int(n)} of the round, "
+                f"{self._running} robots still running",
+                file=sys.stderr,
+                flush=True,
+            )
+
+
+PROGRESS = _Progress()
 
 
 def _park(env: E.Env, state: E.EnvState, home: E.EnvState) -> E.EnvState:
@@ -218,7 +238,7 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
             running = jnp.sum(new_states.outcome == E.RUNNING)
             jax.lax.cond(
                 (k + 1) % report_every == 0,
-                lambda: jax.debug.callback(_report_decision, k + 1, n, running),
+                lambda: jax.debug.callback(PROGRESS, k + 1, n, running),
                 lambda: None,
             )
             return (w, opt_state, trials_done, new_states, best_x, m), None
@@ -233,6 +253,7 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
             action_counts=jnp.zeros(7, jnp.int32),
             progress_sum=jnp.zeros((), jnp.float32),
             alpha=jnp.zeros((), jnp.float32),
+            final_outcomes=jnp.zeros(b, jnp.int32),
         )
         best_x = jnp.zeros(b, jnp.float32)
         carry = (ts.weights, ts.opt_state, ts.trials_done, states, best_x, m0)
@@ -244,6 +265,7 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
         m = m._replace(
             outcomes=m.outcomes.at[E.TIMEOUT].add(timeouts),
             progress_sum=jnp.sum(best_x),
+            final_outcomes=jnp.where(states.outcome == E.RUNNING, E.TIMEOUT, states.outcome),
             alpha=nrbf.alpha_schedule(lp)(trials_done).astype(jnp.float32),
         )
         ts = TrainState(w, opt_state, trials_done, key, ts.round + 1)
@@ -300,10 +322,12 @@ def _checkpointer(out: pathlib.Path):
     return ocp.CheckpointManager((out / CHECKPOINT_DIR).resolve(), options=options)
 
 
-def save_checkpoint(mngr, ts: TrainState) -> None:
+def save_checkpoint(mngr, ts: TrainState, step: int | None = None) -> None:
+    """Save ``ts`` as checkpoint ``step`` (default: its round; give it for stacked states)."""
     import orbax.checkpoint as ocp
 
-    mngr.save(int(ts.round), args=ocp.args.StandardSave(ts._asdict()))
+    step = int(ts.round) if step is None else step
+    mngr.save(step, args=ocp.args.StandardSave(ts._asdict()))
     mngr.wait_until_finished()
 
 
