@@ -46,6 +46,19 @@ def stacked_states(trainer: T.Trainer, first_seed: int, seeds: int) -> T.TrainSt
     return jax.tree.map(lambda *xs: jnp.stack(xs), *states)
 
 
+_COMPILED: dict[tuple[int, int], Any] = {}
+
+
+def compiled_seed_rounds(trainer: T.Trainer, ts: T.TrainState) -> Any:
+    """The trainer's round ``vmap``-ped over the leading seed axis of ``ts``, compiled once per
+    program and number of seeds. One program serves training and the greedy evaluation."""
+    k = (id(trainer.run_rounds), int(ts.round.shape[0]))
+    if k not in _COMPILED:
+        rounds = jax.jit(jax.vmap(trainer.run_rounds, in_axes=(0, None, None, None)))
+        _COMPILED[k] = rounds.lower(ts, jnp.float32(0.0), True, False).compile()
+    return _COMPILED[k]
+
+
 @contextlib.contextmanager
 def _progress_over(seeds: int):
     """One progress line per report for all seeds (the callback runs once per seed)."""
@@ -115,8 +128,6 @@ def reproduce(
         log(f"resumed {seeds} seeds at round {int(ts.round[0])}")
     out.mkdir(parents=True, exist_ok=True)
     mngr = T._checkpointer(out)
-    # One program for training and evaluation: the trainer's round, vmapped over the seeds.
-    rounds = jax.jit(jax.vmap(trainer.run_rounds, in_axes=(0, None, None, None)))
     temperature = jnp.float32(config.env.learner.temperature)
     steps = seeds * config.num_envs * config.env.decisions_per_trial
     steps *= config.env.physics_steps_per_decision
@@ -142,7 +153,7 @@ def reproduce(
 
     with _progress_over(seeds):
         t0 = time.perf_counter()
-        compiled = rounds.lower(ts, temperature, True, False).compile()
+        compiled = compiled_seed_rounds(trainer, ts)
         log(
             f"compiled {seeds} seeds × {config.num_envs} robots in "
             f"{time.perf_counter() - t0:.1f} s ({jax.devices()[0].platform})"
