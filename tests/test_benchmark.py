@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import pytest
+from test_train import assert_one_line_error
 
 ROOT = pathlib.Path(__file__).parents[1]
 
@@ -64,6 +65,4 @@ def test_bad_flags_are_refused_in_one_line(args, message):
         text=True,
         timeout=120,
     )
-    lines = [x for x in r.stderr.strip().splitlines() if "warp" not in x]  # MJX's import notes
-    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
-    assert len(lines) == 1, r.stderr
+    assert_one_line_error(r, message)

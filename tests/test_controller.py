@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from wheelleg_mjx import controller as ctl
+from wheelleg_mjx import env as E
 from wheelleg_mjx import experiments as X
 from wheelleg_mjx.model import FlatSpec, load_scene, robot, scene_xml
 from wheelleg_mjx.params import ControlParams, RobotParams
@@ -589,6 +590,30 @@ def test_relieved_front_wheel_climbs_a_wheel_diameter_step(step_bot, action, cli
     other = FL if climber == FR else FR
     assert max(z) > 0.15 + 0.5 * RP.wheel_radius, max(z)  # the centre well above the top
     assert step_bot.d.xpos[step_bot.ix.wheel_body[other], 2] < RP.wheel_radius + 0.01
+
+
+def test_eq4_rewards_climbing_the_step_not_stalling_against_it(step_bot):
+    # Front wheels against the step after 1.8 s, then 14 decisions of action 0 (stalled) or of
+    # action 1 (FR climbs: on top within about 3 s). The wheel chattering against the wall has
+    # 1 ms velocities of ~0.075 m/s rms; scored unfiltered, their max(0, v_z)² earned the
+    # stalled robot 0.044 against 0.030 for the climb. Filtered (velocity_filter): 0.0004 and
+    # 0.026, the ordering eq. (4) is meant to give.
+    total = {}
+    for action in (ctl.ADVANCE, ctl.RELIEVE_FR_RL):
+        step_bot.reset()
+        for _ in range(6):
+            step_bot.decide(ctl.ADVANCE)
+        total[action] = sum(step_bot.decide(action).reward for _ in range(14))
+    climb, stall = total[ctl.RELIEVE_FR_RL], total[ctl.ADVANCE]
+    assert climb > 0.015, total  # about (0.15 m / 3 s)² = 0.0025 m²/s² per climbing decision
+    assert stall < 0.2 * climb, total
+
+
+def test_low_pass_by_hand():
+    # y ← y + dt/(τ + dt)(x − y): with dt = 1 ms, τ = 4 ms the blend is 0.2.
+    y = E.low_pass(jnp.float32(1.0), jnp.float32(6.0), 0.001, 0.004)
+    assert float(y) == pytest.approx(2.0)
+    assert float(E.low_pass(jnp.float32(1.0), jnp.float32(6.0), 0.001, 0.0)) == 6.0
 
 
 @pytest.mark.parametrize("action, sign", [(ctl.PIVOT_LEFT, 1.0), (ctl.PIVOT_RIGHT, -1.0)])

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from test_train import CONFIG, run_cli
+from test_train import CONFIG, assert_one_line_error, run_cli
 
 from wheelleg_mjx import env as E
 from wheelleg_mjx import reproduce as R
@@ -94,7 +94,4 @@ def test_greedy_summary_by_hand():
     ],
 )
 def test_cli_rejects_bad_input_in_one_line(args, message):
-    r = run_cli(*args, module="wheelleg_mjx.reproduce", timeout=120)
-    assert r.returncode == 2, r.stderr
-    lines = [x for x in r.stderr.splitlines() if "warp" not in x.lower()]
-    assert len(lines) == 1 and message in lines[0], r.stderr
+    assert_one_line_error(run_cli(*args, module="wheelleg_mjx.reproduce", timeout=120), message)

@@ -35,6 +35,13 @@ def run_cli(
     )
 
 
+def assert_one_line_error(r: subprocess.CompletedProcess, message: str) -> None:
+    """Bad input: exit code 2 and one line on stderr naming the problem, no traceback."""
+    lines = [x for x in r.stderr.strip().splitlines() if "warp" not in x.lower()]  # MJX's notes
+    assert r.returncode == 2, r.stderr
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr, r.stderr
+
+
 @pytest.fixture(scope="module")
 def full_run(tmp_path_factory):
     """Two rounds of two robots, uninterrupted."""
@@ -170,10 +177,7 @@ def test_help_explains_every_flag():
     ],
 )
 def test_bad_flags_give_one_line_and_exit_2(args, message):
-    r = run_cli(*args, timeout=120)
-    assert r.returncode == 2
-    assert message in r.stderr
-    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert_one_line_error(run_cli(*args, timeout=120), message)
 
 
 def test_out_that_is_a_file_is_refused(tmp_path):

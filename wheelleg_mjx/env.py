@@ -67,6 +67,7 @@ class StepCarry(NamedTuple):
     ctrl_state: ctl.ControllerState
     fx: jax.Array  # [4] eq. (1) forces, low-pass filtered (N)
     wheel_pos: jax.Array  # [4, 3] wheel centres at the previous step (m)
+    wheel_vel: jax.Array  # [4, 3] wheel centre velocities, low-pass filtered (m/s)
     reward_sum: jax.Array  # [] sum of eq. (4) over the decision's steps
 
 
@@ -135,6 +136,7 @@ def init_step_carry(wheel_pos: jax.Array) -> StepCarry:
         ctrl_state=ctl.init_controller_state(),
         fx=jnp.zeros(4, jnp.float32),
         wheel_pos=jnp.asarray(wheel_pos, jnp.float32),
+        wheel_vel=jnp.zeros((4, 3), jnp.float32),
         reward_sum=jnp.zeros((), jnp.float32),
     )
 
@@ -149,15 +151,26 @@ def control_step(
     wheel_pos: jax.Array,
     action: jax.Array,
 ) -> tuple[jax.Array, StepCarry]:
-    """One millisecond: sense, filter eq. (1), score eq. (4), and command the actuators."""
-    dt = config.robot.timestep
+    """One millisecond: sense, filter eq. (1), score eq. (4), and command the actuators.
+
+    The forces and the wheel velocities are first-order low-pass filtered (time constants
+    ``force_filter`` and ``velocity_filter``); eq. (4) is scored on the filtered velocities.
+    """
+    dt, lp = config.robot.timestep, config.learner
     s = ctl.sense(ix, qpos, qvel, act)
-    blend = dt / (config.learner.force_filter + dt)
-    fx = carry.fx + blend * (ctl.horizontal_forces(config.robot, s) - carry.fx)
+    fx = low_pass(carry.fx, ctl.horizontal_forces(config.robot, s), dt, lp.force_filter)
     wheel_pos = jnp.asarray(wheel_pos, jnp.float32)
-    reward = reward_rate(fx, (wheel_pos - carry.wheel_pos) / dt)
+    wheel_vel = low_pass(
+        carry.wheel_vel, (wheel_pos - carry.wheel_pos) / dt, dt, lp.velocity_filter
+    )
+    reward = reward_rate(fx, wheel_vel)
     ctrl, ctrl_state = ctl.control(config.control, config.robot, ix, s, carry.ctrl_state, action)
-    return ctrl, StepCarry(ctrl_state, fx, wheel_pos, carry.reward_sum + reward)
+    return ctrl, StepCarry(ctrl_state, fx, wheel_pos, wheel_vel, carry.reward_sum + reward)
+
+
+def low_pass(y: jax.Array, x: jax.Array, dt: float, tau: float) -> jax.Array:
+    """One step of the first-order filter y ← y + dt/(τ + dt)·(x − y) (τ = 0: y = x)."""
+    return y + dt / (tau + dt) * (x - y)
 
 
 def step_model(env: Env, yaw: jax.Array) -> Any:

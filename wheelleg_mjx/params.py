@@ -309,6 +309,14 @@ class LearnerParams:
         "assumed, removes the SEA's oscillation, keeps the 300 ms decisions current",
         "time constant of the low-pass filter on the eq. (1) forces of the state",
     )
+    velocity_filter: float = _p(
+        0.05,
+        "s",
+        "assumed, as force_filter: a wheel chattering against the step has 1 ms finite-"
+        "difference velocities of 0.075 m/s rms, whose max(0, v_z)² would reward a stalled "
+        "robot more than a climbing one",
+        "time constant of the low-pass filter on the wheel velocities of eq. (4)",
+    )
 
 
 PARAMETER_CLASSES: tuple[type, ...] = (RobotParams, ControlParams, LearnerParams)
