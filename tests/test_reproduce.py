@@ -1,4 +1,4 @@
-"""Many seeds in one program: each seed is the single-seed trainer's run; resume; the CLI."""
+"""Many runs in one program: each (temperature, seed) is the single trainer's run; resume; CLI."""
 
 from __future__ import annotations
 
@@ -13,54 +13,65 @@ from wheelleg_mjx import env as E
 from wheelleg_mjx import reproduce as R
 from wheelleg_mjx import train as T
 
-SEEDS = 2
+OTHER_T = 0.05  # a second temperature next to CONFIG's
+RUNS = R.make_runs([CONFIG.env.learner.temperature, OTHER_T], CONFIG.seed, 2)
 
 
 @pytest.fixture(scope="module")
 def reproduction(tmp_path_factory):
-    """Two seeds (CONFIG.seed, CONFIG.seed + 1) of CONFIG's two rounds, uninterrupted."""
+    """Two temperatures × two seeds of CONFIG's two rounds, uninterrupted."""
     out = tmp_path_factory.mktemp("repro")
-    results = R.reproduce(CONFIG, SEEDS, out, log=lambda *_: None)
+    results = R.reproduce(CONFIG, RUNS, out, log=lambda *_: None)
     return out, results
 
 
-def test_each_seed_is_the_single_seed_run(reproduction, tmp_path):
+def test_runs_are_temperature_major_with_the_same_seeds():
+    t0 = CONFIG.env.learner.temperature
+    s = CONFIG.seed
+    assert RUNS == [R.Run(t0, s), R.Run(t0, s + 1), R.Run(OTHER_T, s), R.Run(OTHER_T, s + 1)]
+
+
+def test_each_run_is_the_single_trainer_run(reproduction, tmp_path):
     out, results = reproduction
     weights = np.load(out / "weights.npy")
-    assert weights.shape == (SEEDS, 375, 7)
-    assert not np.allclose(weights[0], weights[1]), "two seeds learned the same weights"
-    # The second seed, trained alone by the trainer the CLI runs (--seed CONFIG.seed + 1).
-    alone = T.train(
-        dataclasses.replace(CONFIG, seed=CONFIG.seed + 1), tmp_path, log=lambda *_: None
+    assert weights.shape == (len(RUNS), 375, 7)
+    assert not np.allclose(weights[2], weights[3]), "two seeds learned the same weights"
+    assert not np.allclose(weights[1], weights[3]), "two temperatures learned the same weights"
+    # The last run (OTHER_T, seed + 1), trained alone by the trainer the CLI runs.
+    run = RUNS[-1]
+    learner = dataclasses.replace(CONFIG.env.learner, temperature=run.temperature)
+    alone_config = dataclasses.replace(
+        CONFIG, seed=run.seed, env=dataclasses.replace(CONFIG.env, learner=learner)
     )
-    np.testing.assert_allclose(weights[1], np.asarray(alone.weights), rtol=1e-4, atol=1e-6)
+    alone = T.train(alone_config, tmp_path, log=lambda *_: None)
+    np.testing.assert_allclose(weights[-1], np.asarray(alone.weights), rtol=1e-4, atol=1e-6)
     rows = [json.loads(x) for x in (tmp_path / T.METRICS_FILE).read_text().splitlines()]
     train_rows = [r for r in rows if r["kind"] == "train"]
     assert len(results["rounds"]) == len(train_rows) == 2
     for mine, theirs in zip(results["rounds"], train_rows, strict=True):
-        seed1 = mine["per_seed"][1]
+        last = mine["per_run"][-1]
         for key in ("trials_done", "outcomes", "updates", "action_usage"):
-            assert seed1[key] == theirs[key], key
-        assert seed1["mean_reward"] == pytest.approx(theirs["mean_reward"], rel=1e-4, abs=1e-7)
-    # The greedy evaluation: the trainer's evaluation round, one outcome per yaw and seed.
+            assert last[key] == theirs[key], key
+        assert last["mean_reward"] == pytest.approx(theirs["mean_reward"], rel=1e-4, abs=1e-7)
+    # The greedy evaluation: the trainer's evaluation round, one outcome per yaw and run.
     g = results["greedy"]
     assert g["yaws"] == pytest.approx(list(np.linspace(0, CONFIG.env.yaw_max, CONFIG.num_envs)))
-    assert g["trials_done_per_seed"] == [4, 4]
-    for counts in g["outcomes_per_seed"]:
+    assert g["trials_done_per_run"] == [4] * len(RUNS)
+    for counts in g["outcomes_per_run"]:
         assert sum(counts.values()) == CONFIG.num_envs
     evaluation = [r for r in rows if r["kind"] == "eval"][-1]
-    assert g["outcomes_per_seed"][1] == evaluation["outcomes"]
+    assert g["outcomes_per_run"][-1] == evaluation["outcomes"]
 
 
 def test_resume_equals_uninterrupted(reproduction, tmp_path):
     out, results = reproduction
-    R.reproduce(dataclasses.replace(CONFIG, trials=2), SEEDS, tmp_path, log=lambda *_: None)
+    R.reproduce(dataclasses.replace(CONFIG, trials=2), RUNS, tmp_path, log=lambda *_: None)
     first = json.loads((tmp_path / R.RESULTS_FILE).read_text())
     assert len(first["rounds"]) == 1
-    resumed = R.reproduce(CONFIG, SEEDS, tmp_path, resume=True, log=lambda *_: None)
+    resumed = R.reproduce(CONFIG, RUNS, tmp_path, resume=True, log=lambda *_: None)
     np.testing.assert_array_equal(np.load(tmp_path / "weights.npy"), np.load(out / "weights.npy"))
     assert len(resumed["rounds"]) == 2
-    assert resumed["greedy"]["outcomes_per_seed"] == results["greedy"]["outcomes_per_seed"]
+    assert resumed["greedy"]["outcomes_per_run"] == results["greedy"]["outcomes_per_run"]
 
 
 def test_greedy_summary_by_hand():
@@ -72,10 +83,10 @@ def test_greedy_summary_by_hand():
     )
     yaws = np.linspace(0.0, 15.0, 6)  # 0, 3, 6, 9, 12, 15: bins [0,5) [5,10) [10,15]
     g = R.greedy_summary(outcomes, yaws, 15.0)
-    assert g["success_rate_per_seed"] == pytest.approx([0.5, 1 / 6])
+    assert g["success_rate_per_run"] == pytest.approx([0.5, 1 / 6])
     assert [b["yaw_deg"] for b in g["by_yaw"]] == [[0, 5], [5, 10], [10, 15]]
-    assert [b["success_rate_per_seed"] for b in g["by_yaw"]] == [[1.0, 0.0], [0.0, 0.5], [0.5, 0]]
-    assert g["outcomes_per_seed"][0] == {
+    assert [b["success_rate_per_run"] for b in g["by_yaw"]] == [[1.0, 0.0], [0.0, 0.5], [0.5, 0]]
+    assert g["outcomes_per_run"][0] == {
         "success": 3,
         "lateral": 1,
         "tipped": 1,
@@ -90,6 +101,9 @@ def test_greedy_summary_by_hand():
         (["--seeds", "0"], "--seeds must be a positive integer"),
         (["--seeds", "two"], "invalid int value"),
         (["--num-envs", "-3"], "--num-envs must be a positive integer"),
+        (["--temperatures", "0.01,x"], "--temperatures must be comma-separated numbers"),
+        (["--temperatures", "0.01,-1"], "--temperatures must be numbers >= 0"),
+        (["--temperatures", "0.01,0.01"], "--temperatures repeats a value"),
         (["--resume", "/nonexistent/run"], "no results.json there"),
     ],
 )
