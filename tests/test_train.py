@@ -222,9 +222,8 @@ def test_serial_cli_runs_trials():
         (["--trials", "0"], "--trials must be a positive integer"),
         (["--max-trial-time", "nan"], "--max-trial-time must be in"),
         (["--seed", "x"], "invalid int value"),
+        (["--temperature", "-0.1"], "--temperature must be >= 0"),
     ],
 )
 def test_serial_cli_bad_flags(args, message):
-    r = run_serial_cli(*args, timeout=120)
-    assert r.returncode == 2 and message in r.stderr, r.stderr
-    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert_one_line_error(run_serial_cli(*args, timeout=120), message)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import math
 import sys
 import time
 from typing import Any, NamedTuple
@@ -222,12 +223,21 @@ def main(argv: list[str] | None = None) -> int:
         default=lp.max_trial_time,
         help=f"seconds before a trial ends as a time-out (default {lp.max_trial_time})",
     )
+    p.add_argument(
+        "--temperature",
+        type=float,
+        default=lp.temperature,
+        help=f"Boltzmann temperature t of eq. (6), 0 for greedy (default {lp.temperature})",
+    )
     args = p.parse_args(argv)
     if args.trials <= 0:
         p.error(f"--trials must be a positive integer, got {args.trials}")
     if (problem := max_trial_time_error(args.max_trial_time)) is not None:
         p.error(problem)
-    config = E.EnvConfig(learner=dataclasses.replace(lp, max_trial_time=args.max_trial_time))
+    if not (math.isfinite(args.temperature) and args.temperature >= 0):
+        p.error(f"--temperature must be >= 0, got {args.temperature}")
+    lp = dataclasses.replace(lp, max_trial_time=args.max_trial_time, temperature=args.temperature)
+    config = E.EnvConfig(learner=lp)
     trainer = SerialTrainer(config, seed=args.seed)
     counts: collections.Counter[str] = collections.Counter()
     start = time.perf_counter()
