@@ -109,3 +109,16 @@ def test_greedy_summary_by_hand():
 )
 def test_cli_rejects_bad_input_in_one_line(args, message):
     assert_one_line_error(run_cli(*args, module="wheelleg_mjx.reproduce", timeout=120), message)
+
+
+def test_progress_prints_one_line_per_report_for_all_runs(capsys):
+    # Under the vmap over runs the callback runs once per run; one line sums their robots.
+    with R._progress_over(2):
+        for k, running in ((10, 3), (10, 4), (20, 1), (20, 0)):
+            T.PROGRESS(k, 200, running)
+    T.PROGRESS(30, 200, 5)  # a single run again after the block
+    assert capsys.readouterr().err.splitlines() == [
+        "  ... decision 10/200 of the round, 7 robots still running",
+        "  ... decision 20/200 of the round, 1 robots still running",
+        "  ... decision 30/200 of the round, 5 robots still running",
+    ]
