@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import pathlib
 import platform
@@ -257,6 +258,9 @@ def main(argv: list[str] | None = None) -> int:
     tuning = p.add_argument_group("tuning knobs (issue 5; defaults are the package's)")
     tuning.add_argument("--iterations", type=int, default=None, help="constraint solver iterations")
     tuning.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations")
+    tuning.add_argument(
+        "--tolerance", type=float, default=None, help="constraint solver tolerance (MuJoCo: 1e-8)"
+    )
     tuning.add_argument("--unroll", type=int, default=1, help="physics steps per scan iteration")
     tuning.add_argument(
         "--matmul-precision",
@@ -288,6 +292,8 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--{flag.replace('_', '-')} must be a positive integer")
     if args.unroll <= 0:
         p.error("--unroll must be a positive integer")
+    if args.tolerance is not None and not (math.isfinite(args.tolerance) and args.tolerance > 0):
+        p.error(f"--tolerance must be a positive number, got {args.tolerance}")
     if args.out.exists() and args.out.is_dir():
         p.error(f"--out {args.out} is a folder; give a .json file path")
 
@@ -295,7 +301,11 @@ def main(argv: list[str] | None = None) -> int:
     base = E.EnvConfig()
     solver = {
         k: v
-        for k, v in (("solver_iterations", args.iterations), ("ls_iterations", args.ls_iterations))
+        for k, v in (
+            ("solver_iterations", args.iterations),
+            ("ls_iterations", args.ls_iterations),
+            ("solver_tolerance", args.tolerance),
+        )
         if v is not None
     }
     config = dataclasses.replace(
@@ -327,6 +337,7 @@ def main(argv: list[str] | None = None) -> int:
             "knobs": {
                 "solver_iterations": config.robot.solver_iterations,
                 "ls_iterations": config.robot.ls_iterations,
+                "solver_tolerance": config.robot.solver_tolerance,
                 "unroll": config.unroll,
                 "matmul_precision": args.matmul_precision,
                 "xla_flags": os.environ.get("XLA_FLAGS", ""),

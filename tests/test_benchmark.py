@@ -55,6 +55,7 @@ def test_quick_benchmark_reports_every_row(tmp_path):
         (["--iterations", "0"], "--iterations"),
         (["--iterations", "abc"], "--iterations"),
         (["--unroll", "0"], "--unroll"),
+        (["--tolerance", "-1"], "--tolerance"),
         (["--matmul-precision", "tf32"], "--matmul-precision"),
     ],
 )

@@ -171,6 +171,13 @@ class RobotParams:
         "constraint solver",
     )
     ls_iterations: int = _p(8, "-", "assumed", "line-search iterations of the solver")
+    solver_tolerance: float = _p(
+        1e-8,
+        "-",
+        "MuJoCo's default; a batched MJX solver iterates until its slowest robot reaches it "
+        "(benchmarks/RESULTS.md)",
+        "constraint solver tolerance (cost improvement and gradient)",
+    )
 
     @property
     def chassis_half_mass(self) -> float:

@@ -278,7 +278,8 @@ def scene_xml(spec: Any, p: RobotParams | None = None) -> str:
     return f"""<mujoco model="wheelleg_{type(spec).__name__.removesuffix("Spec").lower()}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{p.timestep}" integrator="implicitfast" cone="pyramidal"
-          iterations="{p.solver_iterations}" ls_iterations="{p.ls_iterations}"/>
+          iterations="{p.solver_iterations}" ls_iterations="{p.ls_iterations}"
+          tolerance="{p.solver_tolerance:g}"/>
   <default>
     <geom friction="{p.friction} 0.005 0.0001" solref="0.005 1"/>
   </default>
