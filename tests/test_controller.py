@@ -596,7 +596,7 @@ def test_eq4_rewards_climbing_the_step_not_stalling_against_it(step_bot):
     # Front wheels against the step after 1.8 s, then 14 decisions of action 0 (stalled) or of
     # action 1 (FR climbs: on top within about 3 s). The wheel chattering against the wall has
     # 1 ms velocities of ~0.075 m/s rms; scored unfiltered, their max(0, v_z)² earned the
-    # stalled robot 0.044 against 0.030 for the climb. Filtered (velocity_filter): 0.0004 and
+    # stalled robot 0.048 against 0.030 for the climb. Filtered (velocity_filter): 0.0002 and
     # 0.026, the ordering eq. (4) is meant to give.
     total = {}
     for action in (ctl.ADVANCE, ctl.RELIEVE_FR_RL):
