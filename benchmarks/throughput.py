@@ -123,7 +123,7 @@ def bench_trainer(config: E.EnvConfig, b: int) -> dict:
     ts, m = compiled(ts, temperature, True, False)
     jax.block_until_ready(ts.weights)
     run_s = time.perf_counter() - t
-    steps = b * config.decisions_per_trial * config.physics_steps_per_decision
+    steps = cfg.physics_steps_per_round
     row = _row("MJX trainer", b, compile_s, run_s, steps)
     row["blowups"] = int(np.asarray(m.outcomes)[0, E.BLOWUP])
     return row
@@ -162,7 +162,7 @@ def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
 def derive(rows: list[dict], config: E.EnvConfig) -> None:
     """Add decisions/s, trials/s, projected wall time, speed-up and fraction of the ceiling."""
     full = E.EnvConfig()  # the package's full-length trial, not the benchmark's short one
-    steps_per_trial = full.decisions_per_trial * full.physics_steps_per_decision
+    steps_per_trial = full.physics_steps_per_trial
     serial = next((r for r in rows if r["name"].startswith("serial")), None)
     ceiling = {r["num_envs"]: r["steps_per_s"] for r in rows if r["name"] == "bare mjx.step"}
     for r in rows:

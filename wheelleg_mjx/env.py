@@ -60,6 +60,11 @@ class EnvConfig:
     def decisions_per_trial(self) -> int:
         return int(math.ceil(self.learner.max_trial_time / self.learner.decision_period - 1e-9))
 
+    @property
+    def physics_steps_per_trial(self) -> int:
+        """Physics steps of a full-length trial (a round runs every robot this long)."""
+        return self.decisions_per_trial * self.physics_steps_per_decision
+
 
 class StepCarry(NamedTuple):
     """What one physics step hands to the next inside a decision."""

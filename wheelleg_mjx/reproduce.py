@@ -88,11 +88,6 @@ def _progress_over(runs: int):
         T.PROGRESS.group = 1
 
 
-def evaluation_yaws(config: T.TrainConfig) -> np.ndarray:
-    """B step yaws evenly spaced over [0, yaw_max] degrees, as in the trainer's evaluation."""
-    return np.linspace(0.0, config.env.yaw_max, config.num_envs, dtype=np.float32)
-
-
 def greedy_summary(outcomes: np.ndarray, yaws: np.ndarray, yaw_max: float) -> dict[str, Any]:
     """Success per run and per yaw bin from the evaluation's final outcomes ``[R, B]``."""
     success = outcomes == E.SUCCESS
@@ -159,16 +154,14 @@ def reproduce(
     mngr = T._checkpointer(out)
     temperatures = jnp.asarray([r.temperature for r in runs], jnp.float32)
     greedy_t = jnp.zeros(len(runs), jnp.float32)
-    steps_per_run = (
-        config.num_envs * config.env.decisions_per_trial * config.env.physics_steps_per_decision
-    )
+    steps_per_run = config.physics_steps_per_round
 
     def save() -> None:
         (out / RESULTS_FILE).write_text(json.dumps(results, indent=1))
 
     def greedy(ts: T.TrainState) -> dict[str, Any]:
         t = time.perf_counter()
-        yaws = evaluation_yaws(config)
+        yaws = T.evaluation_yaws(config.env.yaw_max, config.num_envs)
         # evaluate=True: the step at B evenly spaced yaws; t = 0 and no learning: greedy
         _, m = compiled(ts, greedy_t, False, True)
         first = jax.tree.map(lambda x: np.asarray(x[:, 0]), m)  # the call's first round

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import math
 import sys
 import time
 from typing import Any, NamedTuple
@@ -23,7 +22,7 @@ import numpy as np
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
-from wheelleg_mjx.cli import Parser, max_trial_time_error
+from wheelleg_mjx.cli import Parser, add_learner_flags, learner_flags_error
 from wheelleg_mjx.model import LEG_NAMES, scenes
 from wheelleg_mjx.params import LearnerParams
 
@@ -217,25 +216,12 @@ def main(argv: list[str] | None = None) -> int:
     lp = LearnerParams()
     p.add_argument("--trials", type=int, default=500, help="trials to run (default 500)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
-    p.add_argument(
-        "--max-trial-time",
-        type=float,
-        default=lp.max_trial_time,
-        help=f"seconds before a trial ends as a time-out (default {lp.max_trial_time})",
-    )
-    p.add_argument(
-        "--temperature",
-        type=float,
-        default=lp.temperature,
-        help=f"Boltzmann temperature t of eq. (6), 0 for greedy (default {lp.temperature})",
-    )
+    add_learner_flags(p, lp)
     args = p.parse_args(argv)
     if args.trials <= 0:
         p.error(f"--trials must be a positive integer, got {args.trials}")
-    if (problem := max_trial_time_error(args.max_trial_time)) is not None:
+    if (problem := learner_flags_error(args)) is not None:
         p.error(problem)
-    if not (math.isfinite(args.temperature) and args.temperature >= 0):
-        p.error(f"--temperature must be >= 0, got {args.temperature}")
     lp = dataclasses.replace(lp, max_trial_time=args.max_trial_time, temperature=args.temperature)
     config = E.EnvConfig(learner=lp)
     trainer = SerialTrainer(config, seed=args.seed)

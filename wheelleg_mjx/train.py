@@ -28,7 +28,7 @@ import numpy as np
 
 from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
-from wheelleg_mjx.cli import Parser, max_trial_time_error
+from wheelleg_mjx.cli import Parser, add_learner_flags, learner_flags_error
 from wheelleg_mjx.params import LearnerParams
 
 CONFIG_FILE = "config.json"
@@ -65,6 +65,11 @@ class TrainConfig:
         """Rounds needed for at least ``trials`` trials, in whole calls."""
         calls = math.ceil(self.trials / (self.num_envs * self.rounds_per_call))
         return calls * self.rounds_per_call
+
+    @property
+    def physics_steps_per_round(self) -> int:
+        """Physics steps of one round: every robot runs the full trial length."""
+        return self.num_envs * self.env.physics_steps_per_trial
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -116,6 +121,11 @@ class Trainer(NamedTuple):
     rollout: Any  # (ts, states, temperature, learn) -> (ts, states, metrics), one round
     reset: Any  # (yaws [B]) -> batched EnvState at the start of a trial
     run_rounds: Any  # (ts, temperature, learn, evaluate) -> (ts, metrics [rounds_per_call])
+
+
+def evaluation_yaws(yaw_max: float, num_envs: int) -> np.ndarray:
+    """The step yaws of a greedy evaluation round: ``num_envs`` evenly spaced in [0, yaw_max]."""
+    return np.linspace(0.0, yaw_max, num_envs, dtype=np.float32)
 
 
 def init_train_state(trainer: Trainer, seed: int) -> TrainState:
@@ -274,7 +284,7 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
     def one_round(ts: TrainState, temperature, learn, evaluate):
         key, k_yaw = jax.random.split(ts.key)
         drawn = jax.random.uniform(k_yaw, (b,), minval=0.0, maxval=env.config.yaw_max)
-        even = jnp.linspace(0.0, env.config.yaw_max, b)
+        even = jnp.asarray(evaluation_yaws(env.config.yaw_max, b))
         yaws = jnp.where(evaluate, even, drawn)
         states = jax.vmap(E.reset, in_axes=(None, 0))(env, yaws)
         ts, _, m = rollout(ts._replace(key=key), states, temperature, learn)
@@ -391,9 +401,7 @@ def train(config: TrainConfig, out: pathlib.Path, resume: bool = False, log=prin
     (out / CONFIG_FILE).write_text(json.dumps(config.to_json(), indent=2))
     mngr = _checkpointer(out)
     lp = config.env.learner
-    steps_per_round = (
-        config.num_envs * config.env.decisions_per_trial * config.env.physics_steps_per_decision
-    )
+    steps_per_round = config.physics_steps_per_round
     temperature = jnp.float32(lp.temperature)
 
     t0 = time.perf_counter()
@@ -502,18 +510,7 @@ def _parser() -> argparse.ArgumentParser:
         help="continue the run in DIR from its last checkpoint, with its saved "
         "config; only --trials may be changed",
     )
-    p.add_argument(
-        "--temperature",
-        type=float,
-        default=lp.temperature,
-        help=f"Boltzmann temperature t of eq. (6), 0 for greedy (default {lp.temperature})",
-    )
-    p.add_argument(
-        "--max-trial-time",
-        type=float,
-        default=lp.max_trial_time,
-        help=f"seconds before a trial ends as a time-out (default {lp.max_trial_time})",
-    )
+    add_learner_flags(p, lp)
     p.add_argument(
         "--yaw-max",
         type=float,
@@ -549,9 +546,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         raise UsageError(f"--eval-every must be >= 0, got {args.eval_every}")
     if not (math.isfinite(args.yaw_max) and 0 <= args.yaw_max <= 90):
         raise UsageError(f"--yaw-max must lie in [0, 90] degrees, got {args.yaw_max}")
-    if not (math.isfinite(args.temperature) and args.temperature >= 0):
-        raise UsageError(f"--temperature must be >= 0, got {args.temperature}")
-    if (problem := max_trial_time_error(args.max_trial_time)) is not None:
+    if (problem := learner_flags_error(args)) is not None:
         raise UsageError(problem)
     learner = dataclasses.replace(
         d.env.learner, temperature=args.temperature, max_trial_time=args.max_trial_time
