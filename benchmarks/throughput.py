@@ -7,11 +7,14 @@ Measures, on whatever machine runs it:
    (:class:`wheelleg_mjx.serial.SerialTrainer`); plus bare ``mj_step`` as a reference;
 2. the MJX trainer with one environment;
 3. the MJX trainer at larger batches (``--sizes``), until memory runs out;
-4. the ceiling: bare ``mjx.step`` rollouts of the same model at the same batch sizes.
+4. the ceiling: bare ``mjx.step`` rollouts of the same model at the same batch sizes, two
+   ways: robots at rest (zero commands, as in every earlier measurement), and robots replaying
+   commands recorded from the controller under random actions ("replay": the trainer's kind of
+   motion, which costs the batched constraint solver more iterations).
 
 For each: compile time (apart), physics steps/s, decisions/s, trials/s and projected wall time
 for 500 trials of the full trial length, peak device memory, speed-up over (1) and the
-trainer's fraction of (4). Prints a table, writes JSON and a log-log plot.
+trainer's fraction of both ceilings. Prints a table, writes JSON and a log-log plot.
 
     python benchmarks/throughput.py                 # full sweep (for a GPU)
     python benchmarks/throughput.py --quick         # CPU smoke run, under two minutes
@@ -36,6 +39,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
+from wheelleg_mjx import controller as ctl  # noqa: E402
 from wheelleg_mjx import env as E  # noqa: E402
 from wheelleg_mjx import train as T  # noqa: E402
 from wheelleg_mjx.cli import Parser  # noqa: E402
@@ -159,12 +163,88 @@ def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
     return _row("bare mjx.step", b, compile_s, run_s, steps)
 
 
+REPLAY_MAX_BYTES = 4 * 2**30  # recorded commands of the replay ceiling, at most
+
+
+def record_commands(config: E.EnvConfig, b: int, seed: int = 0):
+    """Robots driven by the package's controller under uniformly random actions, as the
+    trainer's first trials are (Boltzmann over all-zero Q-values): their starting data, step
+    yaws, the actuator commands of every step ``[T, B, nu]`` and their data at the end."""
+    env = E.make_env(config)
+    yaws = jnp.linspace(0.0, config.yaw_max, b)
+    states = jax.jit(jax.vmap(lambda y: E.reset(env, y)))(yaws)
+    actions = jax.random.randint(
+        jax.random.PRNGKey(seed), (b, config.decisions_per_trial), 0, len(ctl.ACTION_NAMES)
+    )
+
+    def robot(state: E.EnvState, actions: jax.Array):
+        mx = E.step_model(env, state.yaw)
+
+        def decision(c, action):
+            def step(c, _):
+                d, carry, ctrl = E.physics_step(env, mx, action, *c)
+                return (d, carry), ctrl
+
+            return jax.lax.scan(step, c, None, length=config.physics_steps_per_decision)
+
+        (data, _), ctrls = jax.lax.scan(decision, (state.data, state.carry), actions)
+        return data, ctrls.reshape(-1, ctrls.shape[-1])
+
+    final, ctrls = jax.jit(jax.vmap(robot))(states, actions)
+    return env, states.data, yaws, jnp.swapaxes(ctrls, 0, 1), final
+
+
+def bench_replay_ceiling(config: E.EnvConfig, b: int) -> dict:
+    """(4') bare mjx.step replaying recorded commands: the trainer's physics without its code.
+
+    Robots at rest (:func:`bench_ceiling`) converge in fewer solver iterations than robots that
+    drive, bend and lift wheels, and a batched solver iterates until its slowest robot has
+    converged. This ceiling steps the trainer's kind of motion (the commands of
+    :func:`record_commands`, each robot on its own yawed step) with no controller and no
+    learner in the timed program, so that the trainer's fraction of it is the cost of the
+    controller, the reward and the learner alone.
+    """
+    nu = E.make_env(config).mj_model.nu
+    need = b * config.physics_steps_per_trial * nu * 4
+    name = "bare mjx.step, replay"
+    if need > REPLAY_MAX_BYTES:
+        error = f"skipped: its commands would need {need / 2**30:.1f} GiB (shorten --trial-time)"
+        return {"name": name, "num_envs": b, "error": error}
+    env, data0, yaws, ctrls, recorded = record_commands(config, b)
+
+    def replay(data, ctrls):
+        step = jax.vmap(lambda y, d, u: mjx.step(E.step_model(env, y), d.replace(ctrl=u)))
+        final, _ = jax.lax.scan(
+            lambda d, u: (step(yaws, d, u), None), data, ctrls, unroll=config.unroll
+        )
+        return final
+
+    t = time.perf_counter()
+    compiled = jax.jit(replay).lower(data0, ctrls).compile()
+    compile_s = time.perf_counter() - t
+    jax.block_until_ready(compiled(data0, ctrls).qpos)  # warm-up
+    t = time.perf_counter()
+    final = compiled(data0, ctrls)
+    jax.block_until_ready(final.qpos)
+    run_s = time.perf_counter() - t
+    row = _row(name, b, compile_s, run_s, b * ctrls.shape[0])
+    # The replay must retrace the recorded motion, or it is not the trainer's workload.
+    row["replay_max_qpos_diff"] = float(jnp.max(jnp.abs(final.qpos - recorded.qpos)))
+    row["replay_final_mean_x"] = float(jnp.mean(final.qpos[:, 0]))
+    return row
+
+
 def derive(rows: list[dict], config: E.EnvConfig) -> None:
     """Add decisions/s, trials/s, projected wall time, speed-up and fraction of the ceiling."""
     full = E.EnvConfig()  # the package's full-length trial, not the benchmark's short one
     steps_per_trial = full.physics_steps_per_trial
     serial = next((r for r in rows if r["name"].startswith("serial")), None)
     ceiling = {r["num_envs"]: r["steps_per_s"] for r in rows if r["name"] == "bare mjx.step"}
+    replay = {
+        r["num_envs"]: r["steps_per_s"]
+        for r in rows
+        if r["name"] == "bare mjx.step, replay" and "steps_per_s" in r
+    }
     for r in rows:
         if "steps_per_s" not in r:
             continue
@@ -176,12 +256,15 @@ def derive(rows: list[dict], config: E.EnvConfig) -> None:
             r["speedup_over_serial"] = sps / serial["steps_per_s"]
         if r["name"] == "MJX trainer" and r["num_envs"] in ceiling:
             r["fraction_of_ceiling"] = sps / ceiling[r["num_envs"]]
+        if r["name"] == "MJX trainer" and r["num_envs"] in replay:
+            r["fraction_of_replay_ceiling"] = sps / replay[r["num_envs"]]
 
 
 def table(rows: list[dict]) -> str:
     head = (
         f"{'what':26s} {'envs':>6s} {'compile s':>9s} {'steps/s':>11s} {'decisions/s':>11s} "
-        f"{'500 trials':>10s} {'peak MiB':>8s} {'× serial':>9s} {'of ceiling':>10s}"
+        f"{'500 trials':>10s} {'peak MiB':>8s} {'× serial':>9s} {'of ceiling':>10s} "
+        f"{'of replay':>9s}"
     )
     lines = [head, "-" * len(head)]
     for r in rows:
@@ -190,6 +273,8 @@ def table(rows: list[dict]) -> str:
             continue
         peak = f"{r['peak_bytes'] / 2**20:8.0f}" if r.get("peak_bytes") else f"{'-':>8s}"
         frac = f"{r['fraction_of_ceiling']:10.0%}" if "fraction_of_ceiling" in r else f"{'':>10s}"
+        if "fraction_of_replay_ceiling" in r:
+            frac += f" {r['fraction_of_replay_ceiling']:9.0%}"
         speedup = f"{r['speedup_over_serial']:8.1f}×" if "speedup_over_serial" in r else " " * 9
         lines.append(
             f"{r['name']:26s} {r['num_envs']:6d} {r['compile_s']:9.1f} {r['steps_per_s']:11.3g} "
@@ -208,7 +293,11 @@ def plot(rows: list[dict], path: pathlib.Path, device: str) -> bool:
     except ImportError:
         return False
     fig, ax = plt.subplots(figsize=(6, 4))
-    for name, marker in (("MJX trainer", "o-"), ("bare mjx.step", "s--")):
+    for name, marker in (
+        ("MJX trainer", "o-"),
+        ("bare mjx.step", "s--"),
+        ("bare mjx.step, replay", "^:"),
+    ):
         pts = sorted(
             (r["num_envs"], r["steps_per_s"])
             for r in rows
@@ -249,7 +338,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--serial-trials", type=int, default=3, help="timed serial trials (0: skip the serial run)"
     )
-    p.add_argument("--no-ceiling", action="store_true", help="skip the bare mjx.step runs")
+    p.add_argument(
+        "--no-ceiling", action="store_true", help="skip the bare mjx.step runs (both ceilings)"
+    )
     p.add_argument(
         "--quick",
         action="store_true",
@@ -354,11 +445,18 @@ def main(argv: list[str] | None = None) -> int:
     for b in sizes:
         if out_of_memory:
             break
-        for fn, name in ((bench_trainer, "MJX trainer"), (bench_ceiling, "bare mjx.step")):
-            if fn is bench_ceiling and args.no_ceiling:
+        for fn, name in (
+            (bench_trainer, "MJX trainer"),
+            (bench_ceiling, "bare mjx.step"),
+            (bench_replay_ceiling, "bare mjx.step, replay"),
+        ):
+            if fn is not bench_trainer and args.no_ceiling:
                 continue
             try:
                 rows.append(fn(config, b))
+                if "error" in rows[-1]:
+                    print(f"  {name} @ {b}: {rows[-1]['error']}", flush=True)
+                    continue
                 print(
                     f"  {name} @ {b}: {rows[-1]['steps_per_s']:.3g} steps/s "
                     f"(compile {rows[-1]['compile_s']:.0f} s)",

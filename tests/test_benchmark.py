@@ -32,7 +32,12 @@ def test_quick_benchmark_reports_every_row(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(out.read_text())
     names = [row["name"] for row in result["rows"]]
-    assert names == ["serial C MuJoCo trainer", "MJX trainer", "bare mjx.step"]
+    assert names == [
+        "serial C MuJoCo trainer",
+        "MJX trainer",
+        "bare mjx.step",
+        "bare mjx.step, replay",
+    ]
     for row in result["rows"]:
         for key in (
             "compile_s",
@@ -44,6 +49,12 @@ def test_quick_benchmark_reports_every_row(tmp_path):
         ):
             assert row[key] > 0, (row["name"], key)
     assert 0 < result["rows"][1]["fraction_of_ceiling"]
+    assert 0 < result["rows"][1]["fraction_of_replay_ceiling"]
+    # The replay retraces the controller's motion (same commands, same physics, no controller):
+    # it ends where the recording ended, and the robot has moved (0.6 s of random actions).
+    replay = result["rows"][3]
+    assert replay["replay_max_qpos_diff"] < 1e-4, replay
+    assert replay["replay_final_mean_x"] > 0.02, replay
     assert "× serial" in r.stdout and result["device"]
 
 

@@ -233,22 +233,32 @@ def trial_outcome(env: Env, state: EnvState) -> jax.Array:
     return jnp.where(state.outcome == RUNNING, outcome, state.outcome).astype(jnp.int32)
 
 
+def physics_step(
+    env: Env, mx: Any, action: jax.Array, data: mjx.Data, carry: StepCarry
+) -> tuple[mjx.Data, StepCarry, jax.Array]:
+    """One 1 ms step of one robot: :func:`control_step`, then ``mjx.step`` of model ``mx``.
+
+    Returns the new data, the new carry and the actuator commands applied.
+    """
+    wheels = data.xpos[np.array(env.ix.wheel_body)]
+    ctrl, carry = control_step(
+        env.config, env.ix, carry, data.qpos, data.qvel, data.act, wheels, action
+    )
+    return mjx.step(mx, data.replace(ctrl=ctrl)), carry, ctrl
+
+
 def decide(env: Env, state: EnvState, action: jax.Array) -> tuple[EnvState, Decision]:
     """Hold ``action`` (physical id) for one decision period of 1 ms physics steps (IV-A)."""
     cfg = env.config
     mx = step_model(env, state.yaw)
-    wheel_ids = np.array(env.ix.wheel_body)
 
-    def physics_step(c: tuple[mjx.Data, StepCarry], _):
-        d, carry = c
-        ctrl, carry = control_step(
-            cfg, env.ix, carry, d.qpos, d.qvel, d.act, d.xpos[wheel_ids], action
-        )
-        return (mjx.step(mx, d.replace(ctrl=ctrl)), carry), None
+    def step(c: tuple[mjx.Data, StepCarry], _):
+        d, carry, _ = physics_step(env, mx, action, *c)
+        return (d, carry), None
 
     carry0 = state.carry._replace(reward_sum=jnp.zeros((), jnp.float32))
     (data, carry), _ = jax.lax.scan(
-        physics_step,
+        step,
         (state.data, carry0),
         None,
         length=cfg.physics_steps_per_decision,
