@@ -1,0 +1,78 @@
+"""What the learner faces at the step: each action held from a stall, decision by decision.
+
+One robot in C MuJoCo (:class:`wheelleg_mjx.serial.SerialRobot`, the package's controller) on
+the square-step scene drives into the step with action 0 until its front wheels are stalled
+against it; from that same state, each action is then held for ``--decisions`` decisions, and a
+few interrupted sequences are tried. For each decision it prints the eq. (4) reward (averaged
+over the 300 ms, in 10⁻³ m²/s²) and the front wheels' heights: how many uninterrupted decisions
+an action needs before it pays, which is what Boltzmann exploration has to stumble upon.
+
+    python benchmarks/hold_at_step.py [--yaw DEG] [--decisions N]
+"""
+
+from __future__ import annotations
+
+import sys
+
+import mujoco
+import numpy as np
+
+from wheelleg_mjx import controller as ctl
+from wheelleg_mjx.cli import Parser
+from wheelleg_mjx.model.scenes import load_scene
+from wheelleg_mjx.serial import SerialRobot
+
+APPROACH = 7  # decisions of action 0 from the home pose until the front wheels are stalled
+
+
+def _snapshot(bot: SerialRobot):
+    d = bot.d
+    return d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.ctrl.copy(), bot.carry, d.time
+
+
+def _restore(bot: SerialRobot, snap) -> None:
+    mujoco.mj_resetData(bot.m, bot.d)
+    bot.d.qpos[:], bot.d.qvel[:], bot.d.act[:], bot.d.ctrl[:], bot.carry, bot.d.time = snap
+    mujoco.mj_forward(bot.m, bot.d)
+
+
+def hold(bot: SerialRobot, snap, actions: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Rewards ``[K]`` and front wheel heights ``[K, 2]`` (FL, FR) of ``actions`` from ``snap``."""
+    _restore(bot, snap)
+    rewards, heights = [], []
+    for a in actions:
+        rewards.append(bot.decide(a).reward)
+        heights.append(bot.d.xpos[np.array(bot.ix.wheel_body)][:2, 2].copy())
+    return np.array(rewards), np.array(heights)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = Parser(prog="benchmarks/hold_at_step.py", description=__doc__.splitlines()[0])
+    p.add_argument("--yaw", type=float, default=0.0, help="step yaw in degrees (default 0)")
+    p.add_argument("--decisions", type=int, default=12, help="decisions per sequence (12)")
+    args = p.parse_args(argv)
+    if not 0 <= args.yaw <= 45:
+        p.error(f"--yaw must be in [0, 45] degrees, got {args.yaw}")
+    if not 2 <= args.decisions <= 100:
+        p.error(f"--decisions must be in [2, 100], got {args.decisions}")
+    bot = SerialRobot(load_scene("step", distance=0.3, yaw=args.yaw))
+    for _ in range(APPROACH):
+        info = bot.decide(ctl.ADVANCE)
+    print(f"stalled after {APPROACH * 0.3:.1f} s: f_x = {np.round(info.fx, 1)} N")
+    snap = _snapshot(bot)
+    n = args.decisions
+    sequences = {name: [a] * n for a, name in enumerate(ctl.ACTION_NAMES)}
+    half = [ctl.RELIEVE_FR_RL] * 3 + [ctl.ADVANCE] * 3
+    sequences["relieve FR 3 on, 3 off"] = (half * n)[:n]
+    sequences["relieve FR, FL alternately"] = ([ctl.RELIEVE_FR_RL, ctl.RELIEVE_FL_RR] * n)[:n]
+    print(f"{'held from the stall':28s} reward per decision (10⁻³ m²/s²) | FL, FR height (cm)")
+    for name, actions in sequences.items():
+        r, z = hold(bot, snap, actions)
+        print(f"{name:28s} " + " ".join(f"{v * 1e3:4.1f}" for v in r))
+        print(f"{'':28s} FL " + " ".join(f"{v * 100:4.1f}" for v in z[:, 0]))
+        print(f"{'':28s} FR " + " ".join(f"{v * 100:4.1f}" for v in z[:, 1]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
