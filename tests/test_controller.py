@@ -5,6 +5,7 @@ Physics runs in C MuJoCo (SerialRobot), never MJX; each jitted function compiles
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import jax
@@ -17,7 +18,7 @@ from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
 from wheelleg_mjx import experiments as X
 from wheelleg_mjx.model import FlatSpec, load_scene, robot, scene_xml
-from wheelleg_mjx.params import ControlParams, RobotParams
+from wheelleg_mjx.params import ControlParams, LearnerParams, RobotParams
 from wheelleg_mjx.serial import SerialRobot
 
 RP, CP = RobotParams(), ControlParams()
@@ -614,6 +615,22 @@ def test_low_pass_by_hand():
     y = E.low_pass(jnp.float32(1.0), jnp.float32(6.0), 0.001, 0.004)
     assert float(y) == pytest.approx(2.0)
     assert float(E.low_pass(jnp.float32(1.0), jnp.float32(6.0), 0.001, 0.0)) == 6.0
+
+
+@pytest.mark.parametrize("success_is_terminal", [False, True])
+def test_which_outcomes_end_the_returns(success_is_terminal):
+    lp = dataclasses.replace(LearnerParams(), success_is_terminal=success_is_terminal)
+    ends = {name: bool(E.ends_returns(lp, k)) for k, name in enumerate(E.OUTCOME_NAMES)}
+    assert ends == {
+        "running": False,
+        "success": success_is_terminal,  # the track ends; by default the robot's returns don't
+        "lateral": True,
+        "tipped": True,
+        "timeout": False,  # cut short, not finished
+        "blowup": True,
+    }
+    traced = jax.jit(lambda o: E.ends_returns(lp, o))(jnp.arange(6))
+    assert traced.tolist() == list(ends.values())
 
 
 @pytest.mark.parametrize("action, sign", [(ctl.PIVOT_LEFT, 1.0), (ctl.PIVOT_RIGHT, -1.0)])

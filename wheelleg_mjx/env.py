@@ -93,7 +93,7 @@ class Decision(NamedTuple):
     reward: jax.Array  # [] eq. (4) averaged over the period
     fx: jax.Array  # [4] filtered forces at the end of the period
     beta: jax.Array  # [] pivot angle at the end of the period
-    terminal: jax.Array  # [] bool: ended by success or failure (a time-out is not terminal)
+    terminal: jax.Array  # [] bool: the trial ended here and so did its returns (ends_returns)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -247,6 +247,17 @@ def physics_step(
     return mjx.step(mx, data.replace(ctrl=ctrl)), carry, ctrl
 
 
+def ends_returns(lp: LearnerParams, outcome: jax.Array) -> jax.Array:
+    """Whether a trial ending with ``outcome`` also ends the robot's returns in eq. (5).
+
+    A failure (sideways, tipped, blow-up) does; a time-out does not (the trial was cut short);
+    a success does only if ``lp.success_is_terminal`` (by default the robot at the end of the
+    track would drive on, so its transition bootstraps from Q(s', ·)).
+    """
+    failure = (outcome == LATERAL) | (outcome == TIPPED) | (outcome == BLOWUP)
+    return failure | ((outcome == SUCCESS) & lp.success_is_terminal)
+
+
 def decide(env: Env, state: EnvState, action: jax.Array) -> tuple[EnvState, Decision]:
     """Hold ``action`` (physical id) for one decision period of 1 ms physics steps (IV-A)."""
     cfg = env.config
@@ -273,7 +284,7 @@ def decide(env: Env, state: EnvState, action: jax.Array) -> tuple[EnvState, Deci
     )
     outcome = trial_outcome(env, state)
     ended = (state.outcome == RUNNING) & (outcome != RUNNING)
-    terminal = ended & (outcome != TIMEOUT)
+    terminal = ended & ends_returns(cfg.learner, outcome)
     state = state._replace(outcome=outcome)
     out = Decision(
         reward=carry.reward_sum / cfg.physics_steps_per_decision,

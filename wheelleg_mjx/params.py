@@ -298,6 +298,16 @@ class LearnerParams:
     lateral_limit: float = _p(0.5, "m", "paper", "trial ends when the CoM deviates this sideways")
     tip_limit: float = _p(0.8, "rad", "assumed, 46°", "trial fails past this roll or pitch")
     max_trial_time: float = _p(60.0, "s", "assumed", "trial ends after this")
+    success_is_terminal: bool = _p(
+        False,
+        "-",
+        "assumed: the paper ends a trial when all four wheels are on the step but does not say "
+        "how eq. (5) treats that last transition. The track ends there, not the robot's "
+        "returns (it would drive on at V_d), so a success bootstraps from Q(s', ·) like a "
+        "time-out; only a failure (sideways, tipped) ends them. True makes reaching the top "
+        "worth no more than stalling below it",
+        "a success ends the returns of eq. (5) (no γ·max Q(s', ·) term)",
+    )
     blowup_speed: float = _p(
         1e3,
         "m/s or rad/s",

@@ -169,7 +169,7 @@ class SerialTrainer:
             )
             outcome = int(self._outcome(state))
             valid = was_learning and outcome != E.BLOWUP
-            terminal = outcome not in (E.RUNNING, E.TIMEOUT)
+            terminal = bool(E.ends_returns(lp, outcome))
             self.weights, self.opt_state = self._learn(
                 self.weights,
                 self.opt_state,
