@@ -6,8 +6,10 @@ against it; from that same state, each action is then held for ``--decisions`` d
 few interrupted sequences are tried. For each decision it prints the eq. (4) reward (averaged
 over the 300 ms, in 10⁻³ m²/s²) and the front wheels' heights: how many uninterrupted decisions
 an action needs before it pays, which is what Boltzmann exploration has to stumble upon.
+``--random K`` then tries K sequences of uniformly random actions (what a learner whose
+Q-values differ by less than its temperature does) and counts those that lift a front wheel.
 
-    python benchmarks/hold_at_step.py [--yaw DEG] [--decisions N]
+    python benchmarks/hold_at_step.py [--yaw DEG] [--decisions N] [--random K]
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from wheelleg_mjx.model.scenes import load_scene
 from wheelleg_mjx.serial import SerialRobot
 
 APPROACH = 7  # decisions of action 0 from the home pose until the front wheels are stalled
+LIFTED = 0.15  # m, a front wheel centre this high is half-way up the 0.15 m step
 
 
 def _snapshot(bot: SerialRobot):
@@ -50,11 +53,16 @@ def main(argv: list[str] | None = None) -> int:
     p = Parser(prog="benchmarks/hold_at_step.py", description=__doc__.splitlines()[0])
     p.add_argument("--yaw", type=float, default=0.0, help="step yaw in degrees (default 0)")
     p.add_argument("--decisions", type=int, default=12, help="decisions per sequence (12)")
+    p.add_argument(
+        "--random", type=int, default=0, help="random-action sequences to try (default 0)"
+    )
     args = p.parse_args(argv)
     if not 0 <= args.yaw <= 45:
         p.error(f"--yaw must be in [0, 45] degrees, got {args.yaw}")
     if not 2 <= args.decisions <= 100:
         p.error(f"--decisions must be in [2, 100], got {args.decisions}")
+    if not 0 <= args.random <= 1000:
+        p.error(f"--random must be in [0, 1000], got {args.random}")
     bot = SerialRobot(load_scene("step", distance=0.3, yaw=args.yaw))
     for _ in range(APPROACH):
         info = bot.decide(ctl.ADVANCE)
@@ -71,6 +79,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:28s} " + " ".join(f"{v * 1e3:4.1f}" for v in r))
         print(f"{'':28s} FL " + " ".join(f"{v * 100:4.1f}" for v in z[:, 0]))
         print(f"{'':28s} FR " + " ".join(f"{v * 100:4.1f}" for v in z[:, 1]))
+    rng = np.random.default_rng(0)
+    lifted, totals = 0, []
+    for _ in range(args.random):
+        r, z = hold(bot, snap, rng.integers(0, len(ctl.ACTION_NAMES), n).tolist())
+        lifted += bool(np.any(z > LIFTED))
+        totals.append(r.sum())
+    if args.random:
+        print(
+            f"{args.random} sequences of {n} uniformly random actions: {lifted} lifted a front "
+            f"wheel above {LIFTED * 100:.0f} cm; summed reward {min(totals):.4f} to "
+            f"{max(totals):.4f} m²/s²"
+        )
     return 0
 
 
