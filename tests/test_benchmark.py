@@ -78,3 +78,22 @@ def test_bad_flags_are_refused_in_one_line(args, message):
         timeout=120,
     )
     assert_one_line_error(r, message)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--yaw", "50"], "--yaw"),
+        (["--decisions", "1"], "--decisions"),
+        (["--random", "-1"], "--random"),
+        (["--random", "x"], "--random"),
+    ],
+)
+def test_hold_at_step_refuses_bad_flags_in_one_line(args, message):
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "hold_at_step.py"), *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert_one_line_error(r, message)
