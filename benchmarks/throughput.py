@@ -167,9 +167,10 @@ REPLAY_MAX_BYTES = 4 * 2**30  # recorded commands of the replay ceiling, at most
 
 
 def record_commands(config: E.EnvConfig, b: int, seed: int = 0):
-    """Robots driven by the package's controller under uniformly random actions, as the
-    trainer's first trials are (Boltzmann over all-zero Q-values): their starting data, step
-    yaws, the actuator commands of every step ``[T, B, nu]`` and their data at the end."""
+    """Robots driven by the package's controller as in the trainer's first trials: action 0
+    until the robot has reached the start speed, then uniformly random actions (Boltzmann over
+    all-zero Q-values). Returns their starting data, step yaws, the actuator commands of every
+    step ``[T, B, nu]`` and their data at the end."""
     env = E.make_env(config)
     yaws = jnp.linspace(0.0, config.yaw_max, b)
     states = jax.jit(jax.vmap(lambda y: E.reset(env, y)))(yaws)
@@ -180,14 +181,22 @@ def record_commands(config: E.EnvConfig, b: int, seed: int = 0):
     def robot(state: E.EnvState, actions: jax.Array):
         mx = E.step_model(env, state.yaw)
 
-        def decision(c, action):
+        def decision(c, drawn):
+            data, carry, learning = c
+            action = jnp.where(learning, drawn, ctl.ADVANCE)  # as nrbf.select_actions
+
             def step(c, _):
                 d, carry, ctrl = E.physics_step(env, mx, action, *c)
                 return (d, carry), ctrl
 
-            return jax.lax.scan(step, c, None, length=config.physics_steps_per_decision)
+            (data, carry), ctrls = jax.lax.scan(
+                step, (data, carry), None, length=config.physics_steps_per_decision
+            )
+            learning = learning | (data.qvel[0] >= config.learner.start_speed)  # as E.decide
+            return (data, carry, learning), ctrls
 
-        (data, _), ctrls = jax.lax.scan(decision, (state.data, state.carry), actions)
+        c0 = (state.data, state.carry, state.learning)
+        (data, _, _), ctrls = jax.lax.scan(decision, c0, actions)
         return data, ctrls.reshape(-1, ctrls.shape[-1])
 
     final, ctrls = jax.jit(jax.vmap(robot))(states, actions)
@@ -202,7 +211,9 @@ def bench_replay_ceiling(config: E.EnvConfig, b: int) -> dict:
     converged. This ceiling steps the trainer's kind of motion (the commands of
     :func:`record_commands`, each robot on its own yawed step) with no controller and no
     learner in the timed program, so that the trainer's fraction of it is the cost of the
-    controller, the reward and the learner alone.
+    controller, the reward and the learner alone. The row records how far the replayed robots
+    end from the recorded ones (``replay_max_qpos_diff``: float rounding differs between the
+    two programs, and contacts amplify it) and how far they drove (``replay_final_mean_x``).
     """
     nu = E.make_env(config).mj_model.nu
     need = b * config.physics_steps_per_trial * nu * 4
@@ -350,7 +361,10 @@ def main(argv: list[str] | None = None) -> int:
     tuning.add_argument("--iterations", type=int, default=None, help="constraint solver iterations")
     tuning.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations")
     tuning.add_argument(
-        "--tolerance", type=float, default=None, help="constraint solver tolerance (MuJoCo: 1e-8)"
+        "--tolerance",
+        type=float,
+        default=None,
+        help="constraint solver tolerance (package: 1e-6, MuJoCo: 1e-8)",
     )
     tuning.add_argument("--unroll", type=int, default=1, help="physics steps per scan iteration")
     tuning.add_argument(

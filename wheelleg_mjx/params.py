@@ -172,10 +172,12 @@ class RobotParams:
     )
     ls_iterations: int = _p(8, "-", "assumed", "line-search iterations of the solver")
     solver_tolerance: float = _p(
-        1e-8,
+        1e-6,
         "-",
-        "MuJoCo's default; a batched MJX solver iterates until its slowest robot reaches it "
-        "(benchmarks/RESULTS.md)",
+        "assumed, 100× MuJoCo's default 1e-8: a batched MJX solver iterates until its slowest "
+        "robot converges, and 1e-6 made the trainer 16% faster on an H100 (2.27 → 2.63 M "
+        "steps/s at 16,384 robots, one machine) with every model and controller test passing "
+        "(benchmarks/RESULTS.md, session 4)",
         "constraint solver tolerance (cost improvement and gradient)",
     )
 
