@@ -111,8 +111,9 @@ def test_cli_rejects_bad_input_in_one_line(args, message):
     assert_one_line_error(run_cli(*args, module="wheelleg_mjx.reproduce", timeout=120), message)
 
 
-def test_progress_prints_one_line_per_report_for_all_runs(capsys):
+def test_progress_prints_one_line_per_report_for_all_runs(capsys, monkeypatch):
     # Under the vmap over runs the callback runs once per run; one line sums their robots.
+    monkeypatch.setattr(T.PROGRESS, "interval", 0.0)
     with R._progress_over(2):
         for k, running in ((10, 3), (10, 4), (20, 1), (20, 0)):
             T.PROGRESS(k, 200, running)
@@ -122,3 +123,11 @@ def test_progress_prints_one_line_per_report_for_all_runs(capsys):
         "  ... decision 20/200 of the round, 1 robots still running",
         "  ... decision 30/200 of the round, 5 robots still running",
     ]
+
+
+def test_progress_is_rate_limited_but_shows_each_rounds_first_and_last_decision(capsys):
+    progress = T._Progress(interval=3600.0)
+    for k in (1, 2, 3, 200, 1, 2, 200):  # two rounds of 200 decisions
+        progress(k, 200, 4)
+    lines = capsys.readouterr().err.splitlines()
+    assert [line.split()[2] for line in lines] == ["1/200", "200/200", "1/200", "200/200"]

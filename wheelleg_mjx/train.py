@@ -140,22 +140,31 @@ def init_train_state(trainer: Trainer, seed: int) -> TrainState:
 
 
 class _Progress:
-    """Prints progress inside a long round (called from the jitted scan 40 times a round).
+    """Prints progress inside a long round (called from the jitted scan after every decision).
 
-    Under a ``vmap`` over ``group`` independent runs (:mod:`wheelleg_mjx.reproduce`) the
-    callback runs once per run and report; the calls of one report are summed into one line.
+    A line is printed for a round's first and last decision and otherwise at most every
+    ``interval`` seconds of wall time, so that a slow CPU round shows life within seconds and a
+    fast GPU round does not flood the log. Under a ``vmap`` over ``group`` independent runs
+    (:mod:`wheelleg_mjx.reproduce`) the callback runs once per run and decision; the calls of
+    one decision are summed into one line.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, interval: float = 10.0) -> None:
         self.group = 1
+        self.interval = interval
         self._k, self._calls, self._running = -1, 0, 0
+        self._last = -math.inf  # wall time of the last line
 
     def __call__(self, k, n, running) -> None:
         if int(k) != self._k:
             self._k, self._calls, self._running = int(k), 0, 0
         self._calls += 1
         self._running += int(running)
-        if self._calls == self.group:
+        if self._calls < self.group:
+            return
+        now = time.perf_counter()
+        if int(k) in (1, int(n)) or now - self._last >= self.interval:
+            self._last = now
             print(
                 f"  ... decision {int(k)}/{int(n)} of the round, "
                 f"{self._running} robots still running",
@@ -246,15 +255,10 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
             best_x = jnp.where(active & jnp.isfinite(x), jnp.maximum(best_x, x), best_x)
             new_states = _park(env, new_states, home)
             running = jnp.sum(new_states.outcome == E.RUNNING)
-            jax.lax.cond(
-                (k + 1) % report_every == 0,
-                lambda: jax.debug.callback(PROGRESS, k + 1, n, running),
-                lambda: None,
-            )
+            jax.debug.callback(PROGRESS, k + 1, n, running)
             return (w, opt_state, trials_done, new_states, best_x, m), None
 
         n = env.config.decisions_per_trial
-        report_every = max(1, n // 40)
         m0 = RoundMetrics(
             trials=jnp.asarray(b, jnp.int32),
             outcomes=jnp.zeros(6, jnp.int32),
