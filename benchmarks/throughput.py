@@ -166,12 +166,12 @@ def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
 REPLAY_MAX_BYTES = 4 * 2**30  # recorded commands of the replay ceiling, at most
 
 
-def record_commands(config: E.EnvConfig, b: int, seed: int = 0):
+def record_commands(env: E.Env, b: int, seed: int = 0):
     """Robots driven by the package's controller as in the trainer's first trials: action 0
     until the robot has reached the start speed, then uniformly random actions (Boltzmann over
     all-zero Q-values). Returns their starting data, step yaws, the actuator commands of every
     step ``[T, B, nu]`` and their data at the end."""
-    env = E.make_env(config)
+    config = env.config
     yaws = jnp.linspace(0.0, config.yaw_max, b)
     states = jax.jit(jax.vmap(lambda y: E.reset(env, y)))(yaws)
     actions = jax.random.randint(
@@ -200,7 +200,7 @@ def record_commands(config: E.EnvConfig, b: int, seed: int = 0):
         return data, ctrls.reshape(-1, ctrls.shape[-1])
 
     final, ctrls = jax.jit(jax.vmap(robot))(states, actions)
-    return env, states.data, yaws, jnp.swapaxes(ctrls, 0, 1), final
+    return states.data, yaws, jnp.swapaxes(ctrls, 0, 1), final
 
 
 def bench_replay_ceiling(config: E.EnvConfig, b: int) -> dict:
@@ -215,18 +215,28 @@ def bench_replay_ceiling(config: E.EnvConfig, b: int) -> dict:
     end from the recorded ones (``replay_max_qpos_diff``: float rounding differs between the
     two programs, and contacts amplify it) and how far they drove (``replay_final_mean_x``).
     """
-    nu = E.make_env(config).mj_model.nu
-    need = b * config.physics_steps_per_trial * nu * 4
+    env = E.make_env(config)
+    need = b * config.physics_steps_per_trial * env.mj_model.nu * 4
     name = "bare mjx.step, replay"
     if need > REPLAY_MAX_BYTES:
         error = f"skipped: its commands would need {need / 2**30:.1f} GiB (shorten --trial-time)"
         return {"name": name, "num_envs": b, "error": error}
-    env, data0, yaws, ctrls, recorded = record_commands(config, b)
+    data0, yaws, ctrls, recorded = record_commands(env, b)
+
+    # Each robot's yawed step, posed once (the trainer poses it once per decision).
+    def pose(yaw):
+        mx = E.step_model(env, yaw)
+        return mx.geom_pos, mx.geom_quat
+
+    geom_pos, geom_quat = jax.jit(jax.vmap(pose))(yaws)
 
     def replay(data, ctrls):
-        step = jax.vmap(lambda y, d, u: mjx.step(E.step_model(env, y), d.replace(ctrl=u)))
+        def one(pos, quat, d, u):
+            return mjx.step(env.mx.replace(geom_pos=pos, geom_quat=quat), d.replace(ctrl=u))
+
+        step = jax.vmap(one)
         final, _ = jax.lax.scan(
-            lambda d, u: (step(yaws, d, u), None), data, ctrls, unroll=config.unroll
+            lambda d, u: (step(geom_pos, geom_quat, d, u), None), data, ctrls, unroll=config.unroll
         )
         return final
 
