@@ -9,8 +9,9 @@ Measures, on whatever machine runs it:
 3. the MJX trainer at larger batches (``--sizes``), until memory runs out;
 4. the ceiling: bare ``mjx.step`` rollouts of the same model at the same batch sizes, two
    ways: robots at rest (zero commands, as in every earlier measurement), and robots replaying
-   commands recorded from the controller under random actions ("replay": the trainer's kind of
-   motion, which costs the batched constraint solver more iterations).
+   commands recorded from the controller under the trainer's own policy ("replay": the
+   trainer's kind of motion, which costs the batched constraint solver more iterations than
+   standing still).
 
 For each: compile time (apart), physics steps/s, decisions/s, trials/s and projected wall time
 for 500 trials of the full trial length, peak device memory, speed-up over (1) and the
@@ -39,8 +40,8 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
-from wheelleg_mjx import controller as ctl  # noqa: E402
 from wheelleg_mjx import env as E  # noqa: E402
+from wheelleg_mjx import nrbf  # noqa: E402
 from wheelleg_mjx import train as T  # noqa: E402
 from wheelleg_mjx.cli import Parser  # noqa: E402
 from wheelleg_mjx.serial import SerialTrainer  # noqa: E402
@@ -112,8 +113,19 @@ def _bench_serial(config: E.EnvConfig, trials: int) -> dict:
     }
 
 
-def bench_trainer(config: E.EnvConfig, b: int) -> dict:
-    """(2)/(3) one jitted round of the MJX trainer at batch ``b``."""
+def _action_shares(counts) -> list[float]:
+    counts = np.asarray(counts, float)
+    return (counts / max(counts.sum(), 1.0)).round(4).tolist()
+
+
+def bench_trainer(config: E.EnvConfig, b: int) -> tuple[dict, jax.Array]:
+    """(2)/(3) one jitted round of the MJX trainer at batch ``b``, after a warm-up round.
+
+    Returns the row and the weights the timed round started from (the warm-up round has
+    learned), which the replay ceiling drives its robots with. The row's ``action_shares`` are
+    the physical actions taken in the timed round's learning decisions: on flat ground the
+    warm-up round has already taught the learner that advancing pays best.
+    """
     cfg = T.TrainConfig(env=config, num_envs=b, trials=b)
     trainer = T.make_trainer(cfg)
     ts = T.init_train_state(trainer, 0)
@@ -123,6 +135,7 @@ def bench_trainer(config: E.EnvConfig, b: int) -> dict:
     temperature = jnp.float32(config.learner.temperature)
     ts, m = compiled(ts, temperature, True, False)  # warm-up round
     jax.block_until_ready(ts.weights)
+    weights = ts.weights
     t = time.perf_counter()
     ts, m = compiled(ts, temperature, True, False)
     jax.block_until_ready(ts.weights)
@@ -130,7 +143,8 @@ def bench_trainer(config: E.EnvConfig, b: int) -> dict:
     steps = cfg.physics_steps_per_round
     row = _row("MJX trainer", b, compile_s, run_s, steps)
     row["blowups"] = int(np.asarray(m.outcomes)[0, E.BLOWUP])
-    return row
+    row["action_shares"] = _action_shares(np.asarray(m.action_counts)[0])
+    return row, weights
 
 
 def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
@@ -166,54 +180,62 @@ def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
 REPLAY_MAX_BYTES = 4 * 2**30  # recorded commands of the replay ceiling, at most
 
 
-def record_commands(env: E.Env, b: int, seed: int = 0):
-    """Robots driven by the package's controller as in the trainer's first trials: action 0
-    until the robot has reached the start speed, then uniformly random actions (Boltzmann over
-    all-zero Q-values). Returns their starting data, step yaws, the actuator commands of every
-    step ``[T, B, nu]`` and their data at the end."""
-    config = env.config
+def record_commands(env: E.Env, b: int, weights: jax.Array, seed: int = 0):
+    """Robots driven as in the trainer's timed round, their actuator commands recorded.
+
+    The actions come from :func:`wheelleg_mjx.nrbf.select_actions` (action 0 until the start
+    speed, then Boltzmann exploration at the configured temperature) on ``weights`` held fixed:
+    the weights the trainer's timed round started from. Returns the robots' starting data,
+    step yaws, the commands of every step ``[T, B, nu]``, their data at the end and the
+    physical actions of the learning decisions, counted ``[7]``.
+    """
+    config, lp = env.config, env.config.learner
+    grid = nrbf.make_grid(lp.force_scale)
     yaws = jnp.linspace(0.0, config.yaw_max, b)
     states = jax.jit(jax.vmap(lambda y: E.reset(env, y)))(yaws)
-    actions = jax.random.randint(
-        jax.random.PRNGKey(seed), (b, config.decisions_per_trial), 0, len(ctl.ACTION_NAMES)
-    )
+    temperature = jnp.float32(lp.temperature)
 
-    def robot(state: E.EnvState, actions: jax.Array):
+    def robot(state: E.EnvState, action: jax.Array):
+        """One decision of one robot, as :func:`wheelleg_mjx.env.decide`, commands recorded."""
         mx = E.step_model(env, state.yaw)
 
-        def decision(c, drawn):
-            data, carry, learning = c
-            action = jnp.where(learning, drawn, ctl.ADVANCE)  # as nrbf.select_actions
+        def step(c, _):
+            d, carry, ctrl = E.physics_step(env, mx, action, *c)
+            return (d, carry), ctrl
 
-            def step(c, _):
-                d, carry, ctrl = E.physics_step(env, mx, action, *c)
-                return (d, carry), ctrl
+        (data, carry), ctrls = jax.lax.scan(
+            step, (state.data, state.carry), None, length=config.physics_steps_per_decision
+        )
+        learning = state.learning | (data.qvel[0] >= lp.start_speed)  # as env.decide
+        return state._replace(data=data, carry=carry, learning=learning), ctrls
 
-            (data, carry), ctrls = jax.lax.scan(
-                step, (data, carry), None, length=config.physics_steps_per_decision
-            )
-            learning = learning | (data.qvel[0] >= config.learner.start_speed)  # as E.decide
-            return (data, carry, learning), ctrls
+    def decision(states: E.EnvState, key: jax.Array):
+        beta = states.data.qpos[:, env.ix.pivot_q]
+        _, action, _, _ = nrbf.select_actions(
+            lp, grid, weights, states.carry.fx, beta, states.learning, key, temperature
+        )
+        counts = jnp.sum(states.learning[:, None] & (action[:, None] == jnp.arange(7)), 0)
+        new_states, ctrls = jax.vmap(robot)(states, action)
+        return new_states, (ctrls, counts)
 
-        c0 = (state.data, state.carry, state.learning)
-        (data, _, _), ctrls = jax.lax.scan(decision, c0, actions)
-        return data, ctrls.reshape(-1, ctrls.shape[-1])
-
-    final, ctrls = jax.jit(jax.vmap(robot))(states, actions)
-    return states.data, yaws, jnp.swapaxes(ctrls, 0, 1), final
+    keys = jax.random.split(jax.random.PRNGKey(seed), config.decisions_per_trial)
+    final, (ctrls, counts) = jax.jit(lambda s, k: jax.lax.scan(decision, s, k))(states, keys)
+    ctrls = jnp.swapaxes(ctrls, 1, 2).reshape(-1, b, ctrls.shape[-1])  # [D, B, n, nu] -> [T, B, nu]
+    return states.data, yaws, ctrls, final.data, jnp.sum(counts, 0)
 
 
-def bench_replay_ceiling(config: E.EnvConfig, b: int) -> dict:
+def bench_replay_ceiling(config: E.EnvConfig, b: int, weights: jax.Array) -> dict:
     """(4') bare mjx.step replaying recorded commands: the trainer's physics without its code.
 
     Robots at rest (:func:`bench_ceiling`) converge in fewer solver iterations than robots that
     drive, bend and lift wheels, and a batched solver iterates until its slowest robot has
     converged. This ceiling steps the trainer's kind of motion (the commands of
-    :func:`record_commands`, each robot on its own yawed step) with no controller and no
-    learner in the timed program, so that the trainer's fraction of it is the cost of the
-    controller, the reward and the learner alone. The row records how far the replayed robots
-    end from the recorded ones (``replay_max_qpos_diff``: float rounding differs between the
-    two programs, and contacts amplify it) and how far they drove (``replay_final_mean_x``).
+    :func:`record_commands`, driven by the trainer's own ``weights``, each robot on its own
+    yawed step) with no controller and no learner in the timed program, so that the trainer's
+    fraction of it is the cost of the controller, the reward and the learner alone. The row
+    records how far the replayed robots end from the recorded ones (``replay_max_qpos_diff``:
+    float rounding differs between the two programs, and contacts amplify it), how far they
+    drove (``replay_final_mean_x``) and the recorded actions' shares (``action_shares``).
     """
     env = E.make_env(config)
     need = b * config.physics_steps_per_trial * env.mj_model.nu * 4
@@ -221,7 +243,7 @@ def bench_replay_ceiling(config: E.EnvConfig, b: int) -> dict:
     if need > REPLAY_MAX_BYTES:
         error = f"skipped: its commands would need {need / 2**30:.1f} GiB (shorten --trial-time)"
         return {"name": name, "num_envs": b, "error": error}
-    data0, yaws, ctrls, recorded = record_commands(env, b)
+    data0, yaws, ctrls, recorded, counts = record_commands(env, b, weights)
 
     # Each robot's yawed step, posed once (the trainer poses it once per decision).
     def pose(yaw):
@@ -252,6 +274,7 @@ def bench_replay_ceiling(config: E.EnvConfig, b: int) -> dict:
     # The replay must retrace the recorded motion, or it is not the trainer's workload.
     row["replay_max_qpos_diff"] = float(jnp.max(jnp.abs(final.qpos - recorded.qpos)))
     row["replay_final_mean_x"] = float(jnp.mean(final.qpos[:, 0]))
+    row["action_shares"] = _action_shares(counts)
     return row
 
 
@@ -469,21 +492,24 @@ def main(argv: list[str] | None = None) -> int:
     for b in sizes:
         if out_of_memory:
             break
-        for fn, name in (
-            (bench_trainer, "MJX trainer"),
-            (bench_ceiling, "bare mjx.step"),
-            (bench_replay_ceiling, "bare mjx.step, replay"),
-        ):
-            if fn is not bench_trainer and args.no_ceiling:
+        weights = nrbf.init_weights()  # replaced by the trainer's, once it has run at b
+        for name in ("MJX trainer", "bare mjx.step", "bare mjx.step, replay"):
+            if name != "MJX trainer" and args.no_ceiling:
                 continue
             try:
-                rows.append(fn(config, b))
-                if "error" in rows[-1]:
-                    print(f"  {name} @ {b}: {rows[-1]['error']}", flush=True)
+                if name == "MJX trainer":
+                    row, weights = bench_trainer(config, b)
+                elif name == "bare mjx.step":
+                    row = bench_ceiling(config, b)
+                else:
+                    row = bench_replay_ceiling(config, b, weights)
+                rows.append(row)
+                if "error" in row:
+                    print(f"  {name} @ {b}: {row['error']}", flush=True)
                     continue
                 print(
-                    f"  {name} @ {b}: {rows[-1]['steps_per_s']:.3g} steps/s "
-                    f"(compile {rows[-1]['compile_s']:.0f} s)",
+                    f"  {name} @ {b}: {row['steps_per_s']:.3g} steps/s "
+                    f"(compile {row['compile_s']:.0f} s)",
                     flush=True,
                 )
             except Exception as e:  # noqa: BLE001 - report where memory stops the sweep

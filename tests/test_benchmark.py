@@ -51,10 +51,16 @@ def test_quick_benchmark_reports_every_row(tmp_path):
     assert 0 < result["rows"][1]["fraction_of_ceiling"]
     assert 0 < result["rows"][1]["fraction_of_replay_ceiling"]
     # The replay retraces the controller's motion (same commands, same physics, no controller):
-    # it ends where the recording ended, and the robot has moved (0.6 s of random actions).
+    # it ends where the recording ended, and the robot has moved (0.6 s of advancing).
     replay = result["rows"][3]
     assert replay["replay_max_qpos_diff"] < 1e-4, replay
     assert replay["replay_final_mean_x"] > 0.02, replay
+    # Both report the shares of the seven actions in their learning decisions (none yet in
+    # 0.6 s trials, which end before the start speed: all shares zero then).
+    for row in (result["rows"][1], replay):
+        shares = row["action_shares"]
+        assert len(shares) == 7 and min(shares) >= 0, row
+        assert abs(sum(shares) - 1) < 1e-3 or sum(shares) == 0, row
     assert "× serial" in r.stdout and result["device"]
 
 

@@ -170,7 +170,15 @@ class RobotParams:
         "assumed, MJX's Newton solver converges in few iterations",
         "constraint solver",
     )
-    ls_iterations: int = _p(8, "-", "assumed", "line-search iterations of the solver")
+    ls_iterations: int = _p(
+        4,
+        "-",
+        "assumed: 4 instead of 8 made the trainer 8% faster on an H100 (2.65 → 2.86 M steps/s "
+        "at 16,384 robots, one machine) with every model and controller test passing at "
+        "tolerance 1e-6; with tolerance 1e-5 as well, the hand rule no longer gets all four "
+        "wheels onto the step (benchmarks/RESULTS.md, session 5)",
+        "line-search iterations of the solver",
+    )
     solver_tolerance: float = _p(
         1e-6,
         "-",
