@@ -10,11 +10,13 @@ import sys
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
 from wheelleg_mjx import env as E
 from wheelleg_mjx import train as T
+from wheelleg_mjx.model import scenes
 from wheelleg_mjx.policy import load_policy
 from wheelleg_mjx.serial import SerialTrainer
 
@@ -174,10 +176,32 @@ def test_help_explains_every_flag():
         (["--max-trial-time", "0"], "--max-trial-time must be in"),
         (["--num-envs", "abc"], "invalid int value"),  # argparse's own errors: one line too
         (["--no-such-flag"], "unrecognized arguments"),
+        (["--set", "control.k_omegax=1"], "control has no parameter 'k_omegax'"),
+        (["--set", "robot.wheel_mass=-1"], "MuJoCo cannot compile the robot"),
     ],
 )
 def test_bad_flags_give_one_line_and_exit_2(args, message):
     assert_one_line_error(run_cli(*args, timeout=120), message)
+
+
+def test_set_changes_parameters_and_is_kept_in_the_config():
+    """--set reaches the parameter table, the compiled robot and config.json (hence --resume)."""
+    args = T._parser().parse_args(
+        ["--set", "control.k_omega=0.5", "--set", "robot.wheel_mass=0.2"]
+        + ["--set", "robot.leg_collisions=true", "--set", "control.k_omega=1.5"]  # last one wins
+    )
+    config = T.config_from_args(args)
+    assert config.env.control.k_omega == 1.5 and config.env.robot.leg_collisions is True
+    assert config.env.robot.wheel_mass == 0.2
+    assert dataclasses.replace(config.env.control, k_omega=2.0) == E.EnvConfig().control
+    m = mujoco.MjModel.from_xml_string(scenes.scene_xml(config.env.track, config.env.robot))
+    assert m.body_mass[m.body("fl_wheel").id] == pytest.approx(0.2)
+    again = T.TrainConfig.from_json(json.loads(json.dumps(config.to_json())))
+    assert again == config
+    # Fields with a flag of their own are refused, so that a run has one source for each.
+    for text, flag in (("learner.temperature=0.1", "--temperature"), ("track.yaw=5", "--yaw-max")):
+        with pytest.raises(T.UsageError, match=flag):
+            T.config_from_args(T._parser().parse_args(["--set", text]))
 
 
 def test_out_that_is_a_file_is_refused(tmp_path):
@@ -223,6 +247,7 @@ def test_serial_cli_runs_trials():
         (["--max-trial-time", "nan"], "--max-trial-time must be in"),
         (["--seed", "x"], "invalid int value"),
         (["--temperature", "-0.1"], "--temperature must be >= 0"),
+        (["--set", "control.k_omega=abc"], "control.k_omega takes a number"),
     ],
 )
 def test_serial_cli_bad_flags(args, message):

@@ -22,7 +22,13 @@ import numpy as np
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
-from wheelleg_mjx.cli import Parser, add_learner_flags, learner_flags_error
+from wheelleg_mjx.cli import (
+    Parser,
+    add_learner_flags,
+    add_set_flag,
+    apply_overrides,
+    learner_flags_error,
+)
 from wheelleg_mjx.model import LEG_NAMES, scenes
 from wheelleg_mjx.params import LearnerParams
 
@@ -217,13 +223,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--trials", type=int, default=500, help="trials to run (default 500)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
     add_learner_flags(p, lp)
+    add_set_flag(p)
     args = p.parse_args(argv)
     if args.trials <= 0:
         p.error(f"--trials must be a positive integer, got {args.trials}")
     if (problem := learner_flags_error(args)) is not None:
         p.error(problem)
-    lp = dataclasses.replace(lp, max_trial_time=args.max_trial_time, temperature=args.temperature)
-    config = E.EnvConfig(learner=lp)
+    try:
+        config = apply_overrides(E.EnvConfig(), args.set)
+    except ValueError as e:
+        p.error(str(e))
+    lp = dataclasses.replace(
+        config.learner, max_trial_time=args.max_trial_time, temperature=args.temperature
+    )
+    config = dataclasses.replace(config, learner=lp)
     trainer = SerialTrainer(config, seed=args.seed)
     counts: collections.Counter[str] = collections.Counter()
     start = time.perf_counter()

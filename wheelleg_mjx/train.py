@@ -28,7 +28,13 @@ import numpy as np
 
 from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
-from wheelleg_mjx.cli import Parser, add_learner_flags, learner_flags_error
+from wheelleg_mjx.cli import (
+    Parser,
+    add_learner_flags,
+    add_set_flag,
+    apply_overrides,
+    learner_flags_error,
+)
 from wheelleg_mjx.params import LearnerParams
 
 CONFIG_FILE = "config.json"
@@ -533,6 +539,7 @@ def _parser() -> argparse.ArgumentParser:
         default=0,
         help="rounds between greedy evaluations (default 0: only at the end)",
     )
+    add_set_flag(p)
     return p
 
 
@@ -552,11 +559,12 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         raise UsageError(f"--yaw-max must lie in [0, 90] degrees, got {args.yaw_max}")
     if (problem := learner_flags_error(args)) is not None:
         raise UsageError(problem)
-    learner = dataclasses.replace(
-        d.env.learner, temperature=args.temperature, max_trial_time=args.max_trial_time
-    )
     try:
-        env = dataclasses.replace(d.env, learner=learner, yaw_max=args.yaw_max)
+        env = apply_overrides(d.env, args.set)  # --set first: it may not touch the flags' fields
+        learner = dataclasses.replace(
+            env.learner, temperature=args.temperature, max_trial_time=args.max_trial_time
+        )
+        env = dataclasses.replace(env, learner=learner, yaw_max=args.yaw_max)
         return TrainConfig(
             env=env,
             num_envs=args.num_envs,
