@@ -202,6 +202,14 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
     for text, flag in (("learner.temperature=0.1", "--temperature"), ("track.yaw=5", "--yaw-max")):
         with pytest.raises(T.UsageError, match=flag):
             T.config_from_args(T._parser().parse_args(["--set", text]))
+    # Values outside eq. (5)'s ranges, or a decision period of no whole number of 1 ms steps.
+    for text, problem in (
+        ("learner.gamma=1", r"gamma must lie in \[0, 1\)"),
+        ("learner.alpha_decay=1.2", r"must lie in \(0, 1\]"),
+        ("learner.decision_period=0.0015", "whole number of physics steps"),
+    ):
+        with pytest.raises(T.UsageError, match=problem):
+            T.config_from_args(T._parser().parse_args(["--set", text]))
 
 
 def test_out_that_is_a_file_is_refused(tmp_path):

@@ -49,8 +49,23 @@ class EnvConfig:
             raise ValueError(f"yaw range must lie in [0, 90] degrees, got [0, {self.yaw_max}]")
         if not (isinstance(self.unroll, int) and self.unroll >= 1):
             raise ValueError(f"unroll must be a positive integer, got {self.unroll!r}")
-        if not self.learner.max_trial_time >= self.learner.decision_period:
+        lp, dt = self.learner, self.robot.timestep
+        if not lp.max_trial_time >= lp.decision_period:
             raise ValueError("max trial time must be at least one decision period")
+        # The ranges eq. (5) states, and a decision period of whole physics steps.
+        if not 0 <= lp.gamma < 1:
+            raise ValueError(f"learner.gamma must lie in [0, 1), got {lp.gamma}")
+        if not (0 < lp.alpha0 <= 1 and 0 < lp.alpha_decay <= 1):
+            raise ValueError(
+                f"learner.alpha0 and learner.alpha_decay must lie in (0, 1], got {lp.alpha0} "
+                f"and {lp.alpha_decay}"
+            )
+        steps = lp.decision_period / dt
+        if not (dt > 0 and steps >= 1 and abs(steps - round(steps)) < 1e-6):
+            raise ValueError(
+                f"learner.decision_period ({lp.decision_period} s) must be a whole number of "
+                f"physics steps of robot.timestep ({dt} s)"
+            )
 
     @property
     def physics_steps_per_decision(self) -> int:
