@@ -214,7 +214,9 @@ def record_commands(env: E.Env, b: int, weights: jax.Array, seed: int = 0):
         _, action, _, _ = nrbf.select_actions(
             lp, grid, weights, states.carry.fx, beta, states.learning, key, temperature
         )
-        counts = jnp.sum(states.learning[:, None] & (action[:, None] == jnp.arange(7)), 0)
+        counts = jnp.sum(
+            states.learning[:, None] & (action[:, None] == jnp.arange(nrbf.N_ACTIONS)), 0
+        )
         new_states, ctrls = jax.vmap(robot)(states, action)
         return new_states, (ctrls, counts)
 

@@ -134,6 +134,17 @@ def apply_overrides(env_config: Any, assignments: Sequence[str]) -> Any:
     return new
 
 
+def env_config_from_flags(env_config: Any, args: argparse.Namespace) -> Any:
+    """``env_config`` with the ``--set`` assignments of :func:`add_set_flag` applied, then the
+    learner flags of :func:`add_learner_flags` (which ``--set`` may not touch). ValueError with
+    a one-line message on a bad assignment or a combination the config refuses."""
+    env = apply_overrides(env_config, args.set)
+    learner = dataclasses.replace(
+        env.learner, temperature=args.temperature, max_trial_time=args.max_trial_time
+    )
+    return dataclasses.replace(env, learner=learner)
+
+
 class Parser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose errors are one line (no usage dump) and exit with code 2."""
 

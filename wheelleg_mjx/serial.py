@@ -9,7 +9,6 @@ serial baseline of ``benchmarks/throughput.py`` all run through it.
 from __future__ import annotations
 
 import collections
-import dataclasses
 import sys
 import time
 from typing import Any, NamedTuple
@@ -26,7 +25,7 @@ from wheelleg_mjx.cli import (
     Parser,
     add_learner_flags,
     add_set_flag,
-    apply_overrides,
+    env_config_from_flags,
     learner_flags_error,
 )
 from wheelleg_mjx.model import LEG_NAMES, scenes
@@ -230,13 +229,10 @@ def main(argv: list[str] | None = None) -> int:
     if (problem := learner_flags_error(args)) is not None:
         p.error(problem)
     try:
-        config = apply_overrides(E.EnvConfig(), args.set)
+        config = env_config_from_flags(E.EnvConfig(), args)
     except ValueError as e:
         p.error(str(e))
-    lp = dataclasses.replace(
-        config.learner, max_trial_time=args.max_trial_time, temperature=args.temperature
-    )
-    config = dataclasses.replace(config, learner=lp)
+    lp = config.learner
     trainer = SerialTrainer(config, seed=args.seed)
     counts: collections.Counter[str] = collections.Counter()
     start = time.perf_counter()

@@ -32,7 +32,7 @@ from wheelleg_mjx.cli import (
     Parser,
     add_learner_flags,
     add_set_flag,
-    apply_overrides,
+    env_config_from_flags,
     learner_flags_error,
 )
 from wheelleg_mjx.params import LearnerParams
@@ -560,11 +560,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     if (problem := learner_flags_error(args)) is not None:
         raise UsageError(problem)
     try:
-        env = apply_overrides(d.env, args.set)  # --set first: it may not touch the flags' fields
-        learner = dataclasses.replace(
-            env.learner, temperature=args.temperature, max_trial_time=args.max_trial_time
-        )
-        env = dataclasses.replace(env, learner=learner, yaw_max=args.yaw_max)
+        env = dataclasses.replace(env_config_from_flags(d.env, args), yaw_max=args.yaw_max)
         return TrainConfig(
             env=env,
             num_envs=args.num_envs,
