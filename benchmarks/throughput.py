@@ -401,6 +401,9 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="constraint solver tolerance (package: 1e-6, MuJoCo: 1e-8)",
     )
+    tuning.add_argument(
+        "--integrator", choices=E.MJX_INTEGRATORS, default=None, help="numerical integrator"
+    )
     tuning.add_argument("--unroll", type=int, default=1, help="physics steps per scan iteration")
     tuning.add_argument(
         "--matmul-precision",
@@ -445,6 +448,7 @@ def main(argv: list[str] | None = None) -> int:
             ("solver_iterations", args.iterations),
             ("ls_iterations", args.ls_iterations),
             ("solver_tolerance", args.tolerance),
+            ("integrator", args.integrator),
         )
         if v is not None
     }
@@ -478,6 +482,7 @@ def main(argv: list[str] | None = None) -> int:
                 "solver_iterations": config.robot.solver_iterations,
                 "ls_iterations": config.robot.ls_iterations,
                 "solver_tolerance": config.robot.solver_tolerance,
+                "integrator": config.robot.integrator,
                 "unroll": config.unroll,
                 "matmul_precision": args.matmul_precision,
                 "xla_flags": os.environ.get("XLA_FLAGS", ""),

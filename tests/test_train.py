@@ -189,6 +189,7 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
     args = T._parser().parse_args(
         ["--set", "control.k_omega=0.5", "--set", "robot.wheel_mass=0.2"]
         + ["--set", "robot.leg_collisions=true", "--set", "control.k_omega=1.5"]  # last one wins
+        + ["--set", "robot.integrator=Euler"]
     )
     config = T.config_from_args(args)
     assert config.env.control.k_omega == 1.5 and config.env.robot.leg_collisions is True
@@ -196,6 +197,7 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
     assert dataclasses.replace(config.env.control, k_omega=2.0) == E.EnvConfig().control
     m = mujoco.MjModel.from_xml_string(scenes.scene_xml(config.env.track, config.env.robot))
     assert m.body_mass[m.body("fl_wheel").id] == pytest.approx(0.2)
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     again = T.TrainConfig.from_json(json.loads(json.dumps(config.to_json())))
     assert again == config
     # Fields with a flag of their own are refused, so that a run has one source for each.
@@ -207,6 +209,7 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
         ("learner.gamma=1", r"gamma must lie in \[0, 1\)"),
         ("learner.alpha_decay=1.2", r"must lie in \(0, 1\]"),
         ("learner.decision_period=0.0015", "whole number of physics steps"),
+        ("robot.integrator=RK4", "integrator must be one of Euler, implicitfast"),
     ):
         with pytest.raises(T.UsageError, match=problem):
             T.config_from_args(T._parser().parse_args(["--set", text]))

@@ -72,7 +72,7 @@ def add_set_flag(p: argparse.ArgumentParser) -> None:
 
 
 def _parse_like(default: Any, raw: str) -> Any:
-    """``raw`` as a value of ``default``'s type (bool, int or finite float); ValueError if not."""
+    """``raw`` as a value of ``default``'s type (bool, int, str or finite float); ValueError if not."""
     if isinstance(default, bool):
         words = {"true": True, "1": True, "false": False, "0": False}
         if raw.lower() not in words:
@@ -80,6 +80,8 @@ def _parse_like(default: Any, raw: str) -> Any:
         return words[raw.lower()]
     if isinstance(default, int):
         return int(raw)
+    if isinstance(default, str):
+        return raw
     value = float(raw)
     if not math.isfinite(value):
         raise ValueError(f"{raw!r} is not a finite number")

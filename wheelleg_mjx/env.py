@@ -33,6 +33,9 @@ RUNNING, SUCCESS, LATERAL, TIPPED, TIMEOUT, BLOWUP = range(6)
 OUTCOME_NAMES = ("running", "success", "lateral", "tipped", "timeout", "blowup")
 
 
+MJX_INTEGRATORS = ("Euler", "implicitfast")  # MJCF spellings; what both MJX and C MuJoCo run
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """Everything that defines the environment (static: it is baked into the compiled program)."""
@@ -49,6 +52,11 @@ class EnvConfig:
             raise ValueError(f"yaw range must lie in [0, 90] degrees, got [0, {self.yaw_max}]")
         if not (isinstance(self.unroll, int) and self.unroll >= 1):
             raise ValueError(f"unroll must be a positive integer, got {self.unroll!r}")
+        if self.robot.integrator not in MJX_INTEGRATORS:
+            raise ValueError(
+                f"robot.integrator must be one of {', '.join(MJX_INTEGRATORS)}, "
+                f"got {self.robot.integrator!r}"
+            )
         lp, dt = self.learner, self.robot.timestep
         if not lp.max_trial_time >= lp.decision_period:
             raise ValueError("max trial time must be at least one decision period")

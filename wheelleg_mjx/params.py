@@ -179,6 +179,13 @@ class RobotParams:
         "wheels onto the step (benchmarks/RESULTS.md, session 5)",
         "line-search iterations of the solver",
     )
+    integrator: str = _p(
+        "implicitfast",
+        "-",
+        "assumed: MuJoCo's recommended integrator for velocity servos such as the wheel drives "
+        "(their k_v damping is integrated implicitly); MJX also has Euler",
+        "numerical integrator (MJCF: Euler or implicitfast)",
+    )
     solver_tolerance: float = _p(
         1e-6,
         "-",

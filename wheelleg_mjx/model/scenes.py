@@ -277,7 +277,7 @@ def scene_xml(spec: Any, p: RobotParams | None = None) -> str:
     p = p or RobotParams()
     return f"""<mujoco model="wheelleg_{type(spec).__name__.removesuffix("Spec").lower()}">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{p.timestep}" integrator="implicitfast" cone="pyramidal"
+  <option timestep="{p.timestep}" integrator="{p.integrator}" cone="pyramidal"
           iterations="{p.solver_iterations}" ls_iterations="{p.ls_iterations}"
           tolerance="{p.solver_tolerance:g}"/>
   <default>
