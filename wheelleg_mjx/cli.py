@@ -72,7 +72,7 @@ def add_set_flag(p: argparse.ArgumentParser) -> None:
 
 
 def _parse_like(default: Any, raw: str) -> Any:
-    """``raw`` as a value of ``default``'s type (bool, int, str or finite float); ValueError if not."""
+    """``raw`` as a value of ``default``'s type (bool, int, str, finite float); else ValueError."""
     if isinstance(default, bool):
         words = {"true": True, "1": True, "false": False, "0": False}
         if raw.lower() not in words:
