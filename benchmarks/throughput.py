@@ -43,7 +43,7 @@ from mujoco import mjx  # noqa: E402
 from wheelleg_mjx import env as E  # noqa: E402
 from wheelleg_mjx import nrbf  # noqa: E402
 from wheelleg_mjx import train as T  # noqa: E402
-from wheelleg_mjx.cli import Parser  # noqa: E402
+from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides  # noqa: E402
 from wheelleg_mjx.serial import SerialTrainer  # noqa: E402
 
 PAPER_TRIALS = 500
@@ -401,9 +401,7 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="constraint solver tolerance (package: 1e-6, MuJoCo: 1e-8)",
     )
-    tuning.add_argument(
-        "--integrator", choices=E.MJX_INTEGRATORS, default=None, help="numerical integrator"
-    )
+    add_set_flag(tuning)
     tuning.add_argument("--unroll", type=int, default=1, help="physics steps per scan iteration")
     tuning.add_argument(
         "--matmul-precision",
@@ -440,15 +438,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.out.exists() and args.out.is_dir():
         p.error(f"--out {args.out} is a folder; give a .json file path")
 
+    try:
+        base = apply_overrides(E.EnvConfig(), args.set)
+    except ValueError as e:
+        p.error(str(e))
     jax.config.update("jax_default_matmul_precision", args.matmul_precision)
-    base = E.EnvConfig()
     solver = {
         k: v
         for k, v in (
             ("solver_iterations", args.iterations),
             ("ls_iterations", args.ls_iterations),
             ("solver_tolerance", args.tolerance),
-            ("integrator", args.integrator),
         )
         if v is not None
     }
@@ -482,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
                 "solver_iterations": config.robot.solver_iterations,
                 "ls_iterations": config.robot.ls_iterations,
                 "solver_tolerance": config.robot.solver_tolerance,
-                "integrator": config.robot.integrator,
+                "set": args.set,
                 "unroll": config.unroll,
                 "matmul_precision": args.matmul_precision,
                 "xla_flags": os.environ.get("XLA_FLAGS", ""),

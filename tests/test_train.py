@@ -189,7 +189,7 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
     args = T._parser().parse_args(
         ["--set", "control.k_omega=0.5", "--set", "robot.wheel_mass=0.2"]
         + ["--set", "robot.leg_collisions=true", "--set", "control.k_omega=1.5"]  # last one wins
-        + ["--set", "robot.integrator=Euler"]
+        + ["--set", "robot.integrator=Euler", "--set", "robot.contact_timeconst=0.02"]
     )
     config = T.config_from_args(args)
     assert config.env.control.k_omega == 1.5 and config.env.robot.leg_collisions is True
@@ -198,6 +198,7 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
     m = mujoco.MjModel.from_xml_string(scenes.scene_xml(config.env.track, config.env.robot))
     assert m.body_mass[m.body("fl_wheel").id] == pytest.approx(0.2)
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    np.testing.assert_allclose(m.geom_solref, [[0.02, 1.0]] * m.ngeom)
     again = T.TrainConfig.from_json(json.loads(json.dumps(config.to_json())))
     assert again == config
     # Fields with a flag of their own are refused, so that a run has one source for each.
@@ -210,6 +211,8 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
         ("learner.alpha_decay=1.2", r"must lie in \(0, 1\]"),
         ("learner.decision_period=0.0015", "whole number of physics steps"),
         ("robot.integrator=RK4", "integrator must be one of Euler, implicitfast"),
+        ("robot.contact_timeconst=0.001", "contact_timeconst must be at least 2 time steps"),
+        ("robot.contact_dampratio=-1", "contact_dampratio positive"),
     ):
         with pytest.raises(T.UsageError, match=problem):
             T.config_from_args(T._parser().parse_args(["--set", text]))

@@ -57,6 +57,15 @@ class EnvConfig:
                 f"robot.integrator must be one of {', '.join(MJX_INTEGRATORS)}, "
                 f"got {self.robot.integrator!r}"
             )
+        rp = self.robot
+        if not (rp.contact_timeconst >= 2 * rp.timestep and rp.contact_dampratio > 0):
+            # MuJoCo would silently raise a shorter time constant to 2 time steps, and replace
+            # a negative one (its "direct" solref format) with its default.
+            raise ValueError(
+                f"robot.contact_timeconst must be at least 2 time steps ({2 * rp.timestep} s) "
+                f"and robot.contact_dampratio positive, got {rp.contact_timeconst} and "
+                f"{rp.contact_dampratio}"
+            )
         lp, dt = self.learner, self.robot.timestep
         if not lp.max_trial_time >= lp.decision_period:
             raise ValueError("max trial time must be at least one decision period")

@@ -57,6 +57,16 @@ class RobotParams:
     )
     friction: float = _p(0.5, "-", "paper", "ground friction coefficient, pyramidal cone")
     timestep: float = _p(0.001, "s", "paper", "simulation step")
+    contact_timeconst: float = _p(
+        0.005,
+        "s",
+        "assumed: stiff, 5 time steps (MuJoCo's default is 0.02 s); a loaded wheel sinks "
+        "about 0.05 mm into the ground. The paper's ODE contact parameters are not published",
+        "contact solref time constant",
+    )
+    contact_dampratio: float = _p(
+        1.0, "-", "assumed: critical damping, MuJoCo's default", "contact solref damping ratio"
+    )
     upper_length: float = _p(
         0.14,
         "m",

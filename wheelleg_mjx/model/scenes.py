@@ -281,7 +281,8 @@ def scene_xml(spec: Any, p: RobotParams | None = None) -> str:
           iterations="{p.solver_iterations}" ls_iterations="{p.ls_iterations}"
           tolerance="{p.solver_tolerance:g}"/>
   <default>
-    <geom friction="{p.friction} 0.005 0.0001" solref="0.005 1"/>
+    <geom friction="{p.friction} 0.005 0.0001"
+          solref="{p.contact_timeconst:g} {p.contact_dampratio:g}"/>
   </default>
   <visual>
     <global offwidth="960" offheight="540"/>
