@@ -58,10 +58,13 @@ class RobotParams:
     friction: float = _p(0.5, "-", "paper", "ground friction coefficient, pyramidal cone")
     timestep: float = _p(0.001, "s", "paper", "simulation step")
     contact_timeconst: float = _p(
-        0.005,
+        0.01,
         "s",
-        "assumed: stiff, 5 time steps (MuJoCo's default is 0.02 s); a loaded wheel sinks "
-        "about 0.05 mm into the ground. The paper's ODE contact parameters are not published",
+        "assumed (the paper's ODE contact parameters are not published): 10 time steps; a "
+        "standing robot's wheels sink 0.06 mm into the ground. Sessions 1-5 used 0.005 s; "
+        "0.01 s passes every model and controller test and made the trainer 13% faster on an "
+        "H100 (2.88 → 3.24 M steps/s at 16,384 robots, one machine), while MuJoCo's default "
+        "0.02 s fails four of them (benchmarks/RESULTS.md, session 6)",
         "contact solref time constant",
     )
     contact_dampratio: float = _p(
