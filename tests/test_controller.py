@@ -674,7 +674,7 @@ def track_bot() -> SerialRobot:
     return SerialRobot(load_scene("training", yaw=0))
 
 
-A0_SECONDS = 19.2  # s: action 0 clears the block only at ≈ 24 s
+A0_SECONDS = 15.0  # s: action 0 clears the block only at ≈ 20 s
 RULE_SECONDS = 36.0  # s: the rule clears the block at ≈ 10 s and has all wheels up at ≈ 33 s
 
 
