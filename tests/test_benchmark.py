@@ -22,6 +22,8 @@ def test_quick_benchmark_reports_every_row(tmp_path):
             "--quick",
             "--sizes",
             "1",
+            "--set",
+            "robot.contact_timeconst=0.012",
             "--out",
             str(out),
         ],
@@ -31,6 +33,7 @@ def test_quick_benchmark_reports_every_row(tmp_path):
     )
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(out.read_text())
+    assert result["knobs"]["set"] == ["robot.contact_timeconst=0.012"]
     names = [row["name"] for row in result["rows"]]
     assert names == [
         "serial C MuJoCo trainer",
@@ -74,6 +77,8 @@ def test_quick_benchmark_reports_every_row(tmp_path):
         (["--unroll", "0"], "--unroll"),
         (["--tolerance", "-1"], "--tolerance"),
         (["--matmul-precision", "tf32"], "--matmul-precision"),
+        (["--set", "robot.contact_timeconst=0"], "contact_timeconst must be at least"),
+        (["--set", "robot.no_such=1"], "robot has no parameter 'no_such'"),
     ],
 )
 def test_bad_flags_are_refused_in_one_line(args, message):

@@ -180,23 +180,25 @@ class RobotParams:
     solver_iterations: int = _p(
         8,
         "-",
-        "assumed, MJX's Newton solver converges in few iterations",
-        "constraint solver",
+        "assumed: a cap, not a target. From its warm start a converged step needed at most 7 "
+        "(36 s of the hand rule, C MuJoCo); a cap of 4 left 1% of steps off by more than "
+        "0.19 rad/s after one step (benchmarks/RESULTS.md, session 6)",
+        "constraint solver iterations, at most",
     )
     ls_iterations: int = _p(
         4,
         "-",
         "assumed: 4 instead of 8 made the trainer 8% faster on an H100 (2.65 → 2.86 M steps/s "
         "at 16,384 robots, one machine) with every model and controller test passing at "
-        "tolerance 1e-6; with tolerance 1e-5 as well, the hand rule no longer gets all four "
-        "wheels onto the step (benchmarks/RESULTS.md, session 5)",
+        "tolerance 1e-6 (benchmarks/RESULTS.md, session 5)",
         "line-search iterations of the solver",
     )
     integrator: str = _p(
         "implicitfast",
         "-",
         "assumed: MuJoCo's recommended integrator for velocity servos such as the wheel drives "
-        "(their k_v damping is integrated implicitly); MJX also has Euler",
+        "(their k_v damping is integrated implicitly). Euler passes the tests and is 3% "
+        "faster, but a wheel's servo has dt·k_v/I = 1.71, near explicit Euler's limit of 2",
         "numerical integrator (MJCF: Euler or implicitfast)",
     )
     solver_tolerance: float = _p(
