@@ -15,17 +15,19 @@ The fix: on the CPU, lower ``cholesky`` to :func:`unrolled_cholesky`, the textbo
 column-by-column algorithm unrolled over the (static, small) matrix size, which XLA compiles
 into plain vector code, as fast as LAPACK for MJX's 19 × 19 matrices. GPUs keep cuSOLVER, and
 jaxlib >= 0.11 is left alone. :func:`install` runs when the package is imported, before
-anything is compiled.
+anything is compiled; without JAX (``wheelleg_mjx.policy`` on a robot's own computer) it does
+nothing.
 """
 
 from __future__ import annotations
 
-import jax.numpy as jnp
-import jaxlib
+from typing import Any
 
 
-def unrolled_cholesky(x: jnp.ndarray) -> jnp.ndarray:
+def unrolled_cholesky(x: Any) -> Any:
     """Lower Cholesky factor L of ``x`` [..., n, n] (x = L Lᵀ), NaN where x is not positive."""
+    import jax.numpy as jnp
+
     n = x.shape[-1]
     lower = jnp.zeros_like(x)
     for j in range(n):
@@ -46,6 +48,11 @@ def needs_workaround(version: str) -> bool:
 
 def install() -> bool:
     """Lower ``cholesky`` on the CPU to :func:`unrolled_cholesky` if this jaxlib needs it."""
+    try:
+        import jax  # noqa: F401
+        import jaxlib
+    except ImportError:  # NumPy-only use of the package: nothing is compiled
+        return False
     if not needs_workaround(jaxlib.__version__):
         return False
     from jax._src.interpreters import mlir
