@@ -438,23 +438,23 @@ def main(argv: list[str] | None = None) -> int:
     if args.out.exists() and args.out.is_dir():
         p.error(f"--out {args.out} is a folder; give a .json file path")
 
-    try:
-        base = apply_overrides(E.EnvConfig(), args.set)
-    except ValueError as e:
-        p.error(str(e))
-    jax.config.update("jax_default_matmul_precision", args.matmul_precision)
-    solver = {
-        k: v
-        for k, v in (
+    # The solver flags are shorthands for --set assignments, applied after them.
+    shorthands = [
+        f"robot.{name}={value!r}"
+        for name, value in (
             ("solver_iterations", args.iterations),
             ("ls_iterations", args.ls_iterations),
             ("solver_tolerance", args.tolerance),
         )
-        if v is not None
-    }
+        if value is not None
+    ]
+    try:
+        base = apply_overrides(E.EnvConfig(), args.set + shorthands)
+    except ValueError as e:
+        p.error(str(e))
+    jax.config.update("jax_default_matmul_precision", args.matmul_precision)
     config = dataclasses.replace(
         base,
-        robot=dataclasses.replace(base.robot, **solver),
         learner=dataclasses.replace(base.learner, max_trial_time=args.trial_time),
         unroll=args.unroll,
     )

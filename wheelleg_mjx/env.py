@@ -52,12 +52,12 @@ class EnvConfig:
             raise ValueError(f"yaw range must lie in [0, 90] degrees, got [0, {self.yaw_max}]")
         if not (isinstance(self.unroll, int) and self.unroll >= 1):
             raise ValueError(f"unroll must be a positive integer, got {self.unroll!r}")
-        if self.robot.integrator not in MJX_INTEGRATORS:
+        rp, lp, dt = self.robot, self.learner, self.robot.timestep
+        if rp.integrator not in MJX_INTEGRATORS:
             raise ValueError(
                 f"robot.integrator must be one of {', '.join(MJX_INTEGRATORS)}, "
-                f"got {self.robot.integrator!r}"
+                f"got {rp.integrator!r}"
             )
-        rp = self.robot
         if not (rp.contact_timeconst >= 2 * rp.timestep and rp.contact_dampratio > 0):
             # MuJoCo would silently raise a shorter time constant to 2 time steps, and replace
             # a negative one (its "direct" solref format) with its default.
@@ -66,7 +66,6 @@ class EnvConfig:
                 f"and robot.contact_dampratio positive, got {rp.contact_timeconst} and "
                 f"{rp.contact_dampratio}"
             )
-        lp, dt = self.learner, self.robot.timestep
         if not lp.max_trial_time >= lp.decision_period:
             raise ValueError("max trial time must be at least one decision period")
         # The ranges eq. (5) states, and a decision period of whole physics steps.

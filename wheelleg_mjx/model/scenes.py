@@ -281,8 +281,7 @@ def scene_xml(spec: Any, p: RobotParams | None = None) -> str:
           iterations="{p.solver_iterations}" ls_iterations="{p.ls_iterations}"
           tolerance="{p.solver_tolerance:g}"/>
   <default>
-    <geom friction="{p.friction} 0.005 0.0001"
-          solref="{p.contact_timeconst:g} {p.contact_dampratio:g}"/>
+    <geom friction="{p.friction}" solref="{p.contact_timeconst:g} {p.contact_dampratio:g}"/>
   </default>
   <visual>
     <global offwidth="960" offheight="540"/>
