@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 
@@ -305,6 +306,117 @@ def test_masked_nan_entries_do_not_contribute() -> None:
     w1, _ = nrbf.apply_td_update(opt, opt.init(w0), w0, none_valid, jnp.int32(3), P)
     assert np.all(np.isfinite(w1))
     np.testing.assert_array_equal(w1, w0)
+
+
+def _numpy_sequential(w, phi, phi_next, actions, rewards, terminal, valid, alpha):
+    """Eqs. (5) and (9) for one transition after another, written out in NumPy (float64)."""
+    w = np.array(w, np.float64)
+    for b in range(len(actions)):
+        if not valid[b]:
+            continue
+        a = actions[b]
+        future = 0.0 if terminal[b] else np.max(phi_next[b] @ w)
+        delta = rewards[b] + P.gamma * future - phi[b] @ w[:, a]
+        w[:, a] += alpha * phi[b] * delta
+    return w
+
+
+def _sequential_case(grid: nrbf.Grid, b: int, seed: int):
+    rng = np.random.default_rng(seed)
+    s = rng.normal(scale=[25, 25, 25, 15], size=(b, 4)) + [0, 0, 0, 20]
+    s_next = s + rng.normal(scale=5.0, size=(b, 4))
+    s[: b // 2] = s[0]  # robots in one state: each update sees the ones before it
+    s_next[: b // 2] = s[0]
+    actions = rng.integers(0, 7, size=b)
+    actions[: b // 2] = 5
+    rewards = rng.normal(scale=0.05, size=b)
+    terminal = rng.random(b) < 0.2
+    valid = rng.random(b) < 0.8
+    valid[: b // 2] = True
+    w0 = rng.normal(scale=0.1, size=(375, 7))
+    return tuple(np.asarray(x, np.float32) for x in (s, s_next, w0)) + (
+        actions,
+        rewards.astype(np.float32),
+        terminal,
+        valid,
+    )
+
+
+def test_sequential_update_against_numpy_loop(grid: nrbf.Grid) -> None:
+    s, s_next, w0, actions, rewards, terminal, valid = _sequential_case(grid, 12, seed=5)
+    s[~valid] = np.nan  # a blown-up robot's entries are masked out, whatever they hold
+    rewards[~valid] = np.inf
+    sp = dataclasses.replace(P, batch_update="sequential")
+    opt = nrbf.make_optimizer(sp)
+    got, _ = jax.jit(
+        lambda w, st: nrbf.sequential_q_learning(
+            sp,
+            grid,
+            opt,
+            w,
+            st,
+            jnp.int32(4),
+            jnp.asarray(s),
+            jnp.asarray(actions),
+            jnp.asarray(rewards),
+            jnp.asarray(s_next),
+            jnp.asarray(terminal),
+            jnp.asarray(valid),
+        )
+    )(jnp.asarray(w0), opt.init(jnp.asarray(w0)))
+    phi = np.asarray(nrbf.features(jnp.asarray(np.nan_to_num(s)), grid), np.float64)
+    phi_next = np.asarray(nrbf.features(jnp.asarray(s_next), grid), np.float64)
+    expected = _numpy_sequential(
+        w0, phi, phi_next, actions, rewards, terminal, valid, alpha=0.5 * 0.997**4
+    )
+    assert np.all(np.isfinite(np.asarray(got)))
+    np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-6)
+    # Not the mean rule: robots in one state make several updates, not one averaged one.
+    mean = _numpy_increment(
+        phi, actions, _numpy_deltas(w0, phi, phi_next, actions, rewards, terminal), valid
+    )
+    assert np.abs(expected - (w0 + 0.5 * 0.997**4 * mean)).max() > 1e-3
+
+
+def _numpy_deltas(w, phi, phi_next, actions, rewards, terminal):
+    w = np.asarray(w, np.float64)
+    future = np.where(terminal, 0.0, np.max(phi_next @ w, axis=1))
+    return rewards + P.gamma * future - np.einsum("bn,nb->b", phi, w[:, actions])
+
+
+@pytest.mark.parametrize("rule", ["mean", "sequential"])
+def test_one_robot_updates_alike_under_both_rules(grid: nrbf.Grid, rule: str) -> None:
+    s, s_next, w0, actions, rewards, terminal, _ = _sequential_case(grid, 2, seed=6)
+    rp = dataclasses.replace(P, batch_update=rule)
+    opt = nrbf.make_optimizer(rp)
+    w0 = jnp.asarray(w0)
+    q = nrbf.q_values(w0, jnp.asarray(s[:1]), grid)
+    # q_learning_step takes forces; s_next = eq. (7) of (fx, β) with β ≥ 0 and fx chosen so.
+    fx_next = np.array([[s_next[0, 1] + s_next[0, 0], s_next[0, 2], s_next[0, 0], 0.0]])
+    beta_next = np.array([abs(s_next[0, 3]) / P.nu])
+    got, _ = nrbf.q_learning_step(
+        rp,
+        grid,
+        opt,
+        w0,
+        opt.init(w0),
+        jnp.int32(0),
+        jnp.asarray(s[:1]),
+        q,
+        jnp.asarray(actions[:1]),
+        jnp.asarray(rewards[:1]),
+        jnp.asarray(fx_next, jnp.float32),
+        jnp.asarray(beta_next, jnp.float32),
+        jnp.asarray(terminal[:1]),
+        jnp.array([True]),
+    )
+    s_n = symmetry.symmetric_state(fx_next[0], float(beta_next[0]), P.nu)
+    phi = np.asarray(nrbf.features(jnp.asarray(s[:1]), grid), np.float64)
+    phi_next = np.asarray(nrbf.features(jnp.asarray(s_n[None], jnp.float32), grid), np.float64)
+    expected = _numpy_sequential(
+        w0, phi, phi_next, actions[:1], rewards[:1], terminal[:1], [True], alpha=0.5
+    )
+    np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-6)
 
 
 @pytest.mark.parametrize("k", [0, 1, 10, 500])

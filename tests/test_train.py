@@ -84,9 +84,12 @@ def test_resume_equals_uninterrupted(full_run, tmp_path):
         )
 
 
-def test_a_blown_up_robot_does_not_poison_the_shared_weights():
+@pytest.mark.parametrize("rule", ["mean", "sequential"])
+def test_a_blown_up_robot_does_not_poison_the_shared_weights(rule):
     """NaN in one robot: its trial fails, its increments are masked, the others are untouched."""
-    trainer = T.make_trainer(CONFIG)
+    learner = dataclasses.replace(LEARNER, batch_update=rule)
+    config = dataclasses.replace(CONFIG, env=dataclasses.replace(ENV, learner=learner))
+    trainer = T.make_trainer(config)
     ts = T.init_train_state(trainer, 0)
     ts = ts._replace(weights=jnp.full_like(ts.weights, 0.01))
     states = trainer.reset(jnp.array([2.0, 9.0]))
@@ -190,12 +193,14 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
         ["--set", "control.k_omega=0.5", "--set", "robot.wheel_mass=0.2"]
         + ["--set", "robot.leg_collisions=true", "--set", "control.k_omega=1.5"]  # last one wins
         + ["--set", "robot.integrator=Euler", "--set", "robot.contact_timeconst=0.02"]
+        + ["--set", "learner.batch_update=sequential"]
     )
     config = T.config_from_args(args)
     assert config.env.control.k_omega == 1.5 and config.env.robot.leg_collisions is True
     assert config.env.robot.wheel_mass == 0.2
     assert dataclasses.replace(config.env.control, k_omega=2.0) == E.EnvConfig().control
     m = mujoco.MjModel.from_xml_string(scenes.scene_xml(config.env.track, config.env.robot))
+    assert config.env.learner.batch_update == "sequential"
     assert m.body_mass[m.body("fl_wheel").id] == pytest.approx(0.2)
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     np.testing.assert_allclose(m.geom_solref, [[0.02, 1.0]] * m.ngeom)
@@ -213,6 +218,7 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
         ("robot.integrator=RK4", "integrator must be one of Euler, implicitfast"),
         ("robot.contact_timeconst=0.001", "contact_timeconst must be at least 2 time steps"),
         ("robot.contact_dampratio=-1", "contact_dampratio positive"),
+        ("learner.batch_update=median", "batch_update must be one of mean, sequential"),
     ):
         with pytest.raises(T.UsageError, match=problem):
             T.config_from_args(T._parser().parse_args(["--set", text]))

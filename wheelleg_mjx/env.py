@@ -34,6 +34,7 @@ OUTCOME_NAMES = ("running", "success", "lateral", "tipped", "timeout", "blowup")
 
 
 MJX_INTEGRATORS = ("Euler", "implicitfast")  # MJCF spellings; what both MJX and C MuJoCo run
+BATCH_UPDATES = ("mean", "sequential")  # LearnerParams.batch_update
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +66,11 @@ class EnvConfig:
                 f"robot.contact_timeconst must be at least 2 time steps ({2 * rp.timestep} s) "
                 f"and robot.contact_dampratio positive, got {rp.contact_timeconst} and "
                 f"{rp.contact_dampratio}"
+            )
+        if lp.batch_update not in BATCH_UPDATES:
+            raise ValueError(
+                f"learner.batch_update must be one of {', '.join(BATCH_UPDATES)}, "
+                f"got {lp.batch_update!r}"
             )
         if not lp.max_trial_time >= lp.decision_period:
             raise ValueError("max trial time must be at least one decision period")

@@ -225,10 +225,71 @@ def q_learning_step(
     s ``[B, 4]`` and q ``[B, 7]`` from :func:`select_actions`, a_sym ``[B]``, reward ``[B]``
     (eq. 4 averaged over the period), fx_next ``[B, 4]`` and beta_next ``[B]`` at the end of the
     period, terminal ``[B]`` (success or failure), valid ``[B]`` (which transitions count).
-    α comes from the number of completed trials (optax schedule). Returns (weights, opt_state).
+    α comes from the number of completed trials (optax schedule). ``p.batch_update`` picks how
+    the B transitions combine (:func:`batched_increment` for "mean",
+    :func:`sequential_q_learning` for "sequential"); with B = 1 both are eq. (9) exactly.
+    Returns (weights, opt_state).
     """
-    q_next = q_values(weights, symmetry.symmetric_state(fx_next, beta_next, p.nu, xp=jnp), grid)
+    s_next = symmetry.symmetric_state(fx_next, beta_next, p.nu, xp=jnp)
+    if p.batch_update == "sequential":
+        return sequential_q_learning(
+            p,
+            grid,
+            optimizer,
+            weights,
+            opt_state,
+            trials_done,
+            s,
+            a_sym,
+            reward,
+            s_next,
+            terminal,
+            valid,
+        )
+    q_next = q_values(weights, s_next, grid)
     q_sa = jnp.take_along_axis(q, a_sym[:, None], axis=-1)[:, 0]
     delta = td_error(reward, q_sa, q_next, p.gamma, terminal)  # eq. (5)
     inc = batched_increment(features(s, grid), a_sym, delta, valid)  # eq. (9), batched rule
     return apply_td_update(optimizer, opt_state, weights, inc, trials_done, p)
+
+
+def sequential_q_learning(
+    p: LearnerParams,
+    grid: Grid,
+    optimizer: optax.GradientTransformation,
+    weights: jax.Array,
+    opt_state: optax.OptState,
+    trials_done: jax.Array,
+    s: jax.Array,
+    a_sym: jax.Array,
+    reward: jax.Array,
+    s_next: jax.Array,
+    terminal: jax.Array,
+    valid: jax.Array,
+) -> tuple[jax.Array, optax.OptState]:
+    """Eqs. (5) and (9) applied to B transitions one after another, robot 0 first.
+
+    s, s_next ``[B, 4]`` (eq. 7 states), a_sym, reward, terminal, valid ``[B]``. Transition b
+    is the single-robot update of :func:`q_learning_step` against the weights that
+    transitions 0 … b−1 left: Q(s_b, a_b) and max Q(s'_b, ·) are evaluated then, not when the
+    actions were chosen. This is the paper's algorithm with B trials' experience interleaved
+    (asynchronous one-step Q-learning: the actions of one decision were all chosen from the
+    weights before it), so that B robots make B updates per decision, as B trials run one
+    after another would, where the "mean" rule makes one. All B use α(trials_done). Invalid
+    transitions change nothing, even with non-finite entries. A ``lax.scan`` over the batch:
+    it costs B small sequential steps per decision. Returns (weights, opt_state).
+    """
+    phi, phi_next = features(s, grid), features(s_next, grid)  # [B, N]; independent of w
+
+    def one(carry, x):
+        w, st = carry
+        phi_b, phi_next_b, a, r, end, ok = x
+        q_sa = jnp.where(ok, phi_b, 0.0) @ w[:, a]
+        q_next = jnp.where(ok, phi_next_b, 0.0) @ w  # [7]
+        delta = td_error(r[None], q_sa[None], q_next[None], p.gamma, end[None])  # eq. (5)
+        inc = batched_increment(phi_b[None], a[None], delta, ok[None])  # eq. (9), B = 1
+        return apply_td_update(optimizer, st, w, inc, trials_done, p), None
+
+    xs = (phi, phi_next, a_sym, reward, terminal, valid)
+    (weights, opt_state), _ = jax.lax.scan(one, (weights, opt_state), xs)
+    return weights, opt_state

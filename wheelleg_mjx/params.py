@@ -340,6 +340,17 @@ class LearnerParams:
         "worth no more than stalling below it",
         "a success ends the returns of eq. (5) (no γ·max Q(s', ·) term)",
     )
+    batch_update: str = _p(
+        "mean",
+        "-",
+        "assumed (the paper trains one robot, so the question does not arise there). 'mean': "
+        "each unit moves by α times the mean TD error of the robots that loaded it, so a round "
+        "of B robots makes one update per decision (200 in a 60 s round), where B trials run "
+        "one after another make 200·B. 'sequential': eq. (9) robot after robot, each against "
+        "the weights the one before left (asynchronous one-step Q-learning), which gives the "
+        "paper's number of updates per trial",
+        "how the B transitions of one decision update the shared Q-function",
+    )
     blowup_speed: float = _p(
         1e3,
         "m/s or rad/s",
