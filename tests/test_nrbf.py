@@ -321,7 +321,13 @@ def _numpy_sequential(w, phi, phi_next, actions, rewards, terminal, valid, alpha
     return w
 
 
-def _sequential_case(grid: nrbf.Grid, b: int, seed: int):
+def _numpy_deltas(w, phi, phi_next, actions, rewards, terminal):
+    w = np.asarray(w, np.float64)
+    future = np.where(terminal, 0.0, np.max(phi_next @ w, axis=1))
+    return rewards + P.gamma * future - np.einsum("bn,nb->b", phi, w[:, actions])
+
+
+def _sequential_case(b: int, seed: int):
     rng = np.random.default_rng(seed)
     s = rng.normal(scale=[25, 25, 25, 15], size=(b, 4)) + [0, 0, 0, 20]
     s_next = s + rng.normal(scale=5.0, size=(b, 4))
@@ -343,7 +349,7 @@ def _sequential_case(grid: nrbf.Grid, b: int, seed: int):
 
 
 def test_sequential_update_against_numpy_loop(grid: nrbf.Grid) -> None:
-    s, s_next, w0, actions, rewards, terminal, valid = _sequential_case(grid, 12, seed=5)
+    s, s_next, w0, actions, rewards, terminal, valid = _sequential_case(12, seed=5)
     s[~valid] = np.nan  # a blown-up robot's entries are masked out, whatever they hold
     rewards[~valid] = np.inf
     sp = dataclasses.replace(P, batch_update="sequential")
@@ -378,15 +384,9 @@ def test_sequential_update_against_numpy_loop(grid: nrbf.Grid) -> None:
     assert np.abs(expected - (w0 + 0.5 * 0.997**4 * mean)).max() > 1e-3
 
 
-def _numpy_deltas(w, phi, phi_next, actions, rewards, terminal):
-    w = np.asarray(w, np.float64)
-    future = np.where(terminal, 0.0, np.max(phi_next @ w, axis=1))
-    return rewards + P.gamma * future - np.einsum("bn,nb->b", phi, w[:, actions])
-
-
 @pytest.mark.parametrize("rule", ["mean", "sequential"])
 def test_one_robot_updates_alike_under_both_rules(grid: nrbf.Grid, rule: str) -> None:
-    s, s_next, w0, actions, rewards, terminal, _ = _sequential_case(grid, 2, seed=6)
+    s, s_next, w0, actions, rewards, terminal, _ = _sequential_case(2, seed=6)
     rp = dataclasses.replace(P, batch_update=rule)
     opt = nrbf.make_optimizer(rp)
     w0 = jnp.asarray(w0)
