@@ -633,6 +633,13 @@ def test_which_outcomes_end_the_returns(success_is_terminal):
     assert traced.tolist() == list(ends.values())
 
 
+def test_end_value_is_the_failure_value_for_failures_only():
+    lp = dataclasses.replace(LearnerParams(), failure_value=-0.3)
+    values = jax.jit(lambda o: E.end_value(lp, o))(jnp.arange(6)).tolist()
+    expected = {"lateral": -0.3, "tipped": -0.3, "blowup": -0.3}
+    assert values == pytest.approx([expected.get(n, 0.0) for n in E.OUTCOME_NAMES])
+
+
 @pytest.mark.parametrize("action, sign", [(ctl.PIVOT_LEFT, 1.0), (ctl.PIVOT_RIGHT, -1.0)])
 def test_pivot_actions_ramp_beta(bot, driving, action, sign):
     _, beta, _, _ = hold(bot, driving, action)

@@ -192,6 +192,12 @@ def test_td_error_by_hand() -> None:
     )
     # Terminal: δ = R − Q(s, a) = −0.1, whatever Q(s', ·) holds.
     np.testing.assert_allclose(d, [0.11, -0.1], rtol=1e-6)
+    # A terminal transition worth V(s') = −0.3 (a failure's value): δ = 0.1 − 0.21 − 0.2 = −0.31;
+    # the running one ignores it.
+    d = nrbf.td_error(
+        jnp.array([0.1, 0.1]), jnp.array([0.2, 0.2]), q_next, 0.7, jnp.array([False, True]), -0.3
+    )
+    np.testing.assert_allclose(d, [0.11, -0.31], rtol=1e-6)
 
 
 # --- eq. (9) ----------------------------------------------------------------------------------

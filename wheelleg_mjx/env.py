@@ -35,6 +35,7 @@ OUTCOME_NAMES = ("running", "success", "lateral", "tipped", "timeout", "blowup")
 
 MJX_INTEGRATORS = ("Euler", "implicitfast")  # MJCF spellings; what both MJX and C MuJoCo run
 BATCH_UPDATES = ("mean", "sequential")  # LearnerParams.batch_update
+CONES = ("pyramidal", "elliptic")  # RobotParams.cone, MJCF spellings
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +68,10 @@ class EnvConfig:
                 f"and robot.contact_dampratio positive, got {rp.contact_timeconst} and "
                 f"{rp.contact_dampratio}"
             )
+        if rp.cone not in CONES:
+            raise ValueError(f"robot.cone must be one of {', '.join(CONES)}, got {rp.cone!r}")
+        if not rp.impratio >= 1:
+            raise ValueError(f"robot.impratio must be at least 1, got {rp.impratio}")
         if lp.batch_update not in BATCH_UPDATES:
             raise ValueError(
                 f"learner.batch_update must be one of {', '.join(BATCH_UPDATES)}, "
@@ -131,6 +136,7 @@ class Decision(NamedTuple):
     fx: jax.Array  # [4] filtered forces at the end of the period
     beta: jax.Array  # [] pivot angle at the end of the period
     terminal: jax.Array  # [] bool: the trial ended here and so did its returns (ends_returns)
+    end_value: jax.Array  # [] V(s') of eq. (5) where terminal (end_value)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -243,13 +249,9 @@ def reset(env: Env, yaw: jax.Array) -> EnvState:
 
 
 def _wheels_on_step(env: Env, yaw: jax.Array, wheel_pos: jax.Array) -> jax.Array:
-    """[] bool: all four wheel centres are past the step's near face and above its top."""
+    """[] bool: all four wheels on the training step (:func:`scenes.training_wheels_on_step`)."""
     t, p = env.config.track, env.config.robot
-    yaw = jnp.deg2rad(-yaw if t.mirror else yaw)
-    normal = jnp.stack([jnp.cos(yaw), jnp.sin(yaw)])
-    past = (wheel_pos[:, :2] - jnp.array([p.wheelbase / 2 + t.step_distance, 0.0])) @ normal
-    above = wheel_pos[:, 2] > t.height + 0.5 * p.wheel_radius
-    return jnp.all((past > 0.0) & above)
+    return jnp.all(scenes.training_wheels_on_step(t, yaw, wheel_pos, p, xp=jnp))
 
 
 def trial_outcome(env: Env, state: EnvState) -> jax.Array:
@@ -295,6 +297,15 @@ def ends_returns(lp: LearnerParams, outcome: jax.Array) -> jax.Array:
     return failure | ((outcome == SUCCESS) & lp.success_is_terminal)
 
 
+def end_value(lp: LearnerParams, outcome: jax.Array) -> jax.Array:
+    """[] V(s') that eq. (5) uses where a trial's returns end with ``outcome``.
+
+    ``lp.failure_value`` for a failure (sideways, tipped, blow-up), 0 for a terminal success.
+    """
+    failure = (outcome == LATERAL) | (outcome == TIPPED) | (outcome == BLOWUP)
+    return jnp.where(failure, lp.failure_value, 0.0).astype(jnp.float32)
+
+
 def decide(env: Env, state: EnvState, action: jax.Array) -> tuple[EnvState, Decision]:
     """Hold ``action`` (physical id) for one decision period of 1 ms physics steps (IV-A)."""
     cfg = env.config
@@ -328,5 +339,6 @@ def decide(env: Env, state: EnvState, action: jax.Array) -> tuple[EnvState, Deci
         fx=carry.fx,
         beta=data.qpos[env.ix.pivot_q],
         terminal=terminal,
+        end_value=end_value(cfg.learner, outcome),
     )
     return state, out

@@ -13,7 +13,7 @@ import numpy as np
 
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx.cli import Parser
-from wheelleg_mjx.model import TrainingSpec, load_scene
+from wheelleg_mjx.model import TrainingSpec, load_scene, scenes
 from wheelleg_mjx.params import RobotParams
 from wheelleg_mjx.serial import SerialRobot, StepInfo
 
@@ -22,7 +22,6 @@ TRACK = TrainingSpec()
 BLOCK_FAR = RP.wheelbase / 2 + TRACK.block_distance + TRACK.block_thickness  # m, block far face
 BLOCK_CLEAR = BLOCK_FAR + RP.wheel_radius  # m, a wheel centre past this has left the block
 STEP_NEAR = RP.wheelbase / 2 + TRACK.step_distance  # m, step's near face on the centreline
-STEP_TOP = TRACK.height  # m, step height
 THRESHOLD = 4.0  # N, |f_x| above which the rule sees a wheel as held back
 PIVOT_LEAD = 0.35  # rad, |β| up to which the rule turns the pivot when both front wheels are held
 MAX_SECONDS = 600.0
@@ -35,38 +34,47 @@ def advance_only(info: StepInfo | None, robot: SerialRobot) -> int:
     return ctl.ADVANCE
 
 
-class ForceRule:
-    """A hand-written rule on the filtered eq. (1) forces (threshold ``THRESHOLD`` N).
+NO_REAR = -1  # force_rule's memory when it is freeing no rear wheel
 
-    Every decision: lo = argmin f_x. If f_x[lo] > −THRESHOLD, action 0. A front wheel held
-    back: action 5 (pivot left) when both front wheels are held and |β| < PIVOT_LEAD, else relieve
-    the diagonal of the held wheel (action 1 for FR, 2 for FL). A rear wheel held back: free it
+
+def force_rule(fx: Any, beta: Any, rear: Any, xp=np) -> tuple[Any, Any]:
+    """One decision of the hand-written rule on the filtered eq. (1) forces ``fx`` ``[4]``.
+
+    lo = argmin f_x. If f_x[lo] > −THRESHOLD N, action 0. A front wheel held back: action 5
+    (pivot left) when both front wheels are held and |β| < PIVOT_LEAD, else relieve the
+    diagonal of the held wheel (action 1 for FR, 2 for FL). A rear wheel held back: free it
     (action 3 for RL, 4 for RR) and keep freeing it while it is still held (f_x below
     −THRESHOLD/2), even if the other rear wheel meets a larger force meanwhile: a rear wheel
     half-way up the step's edge pushes less than the one still at its foot, and turning away
-    from it drops it back down. That one remembered choice is the rule's only state.
+    from it drops it back down. ``rear`` (the rear leg being freed, or ``NO_REAR``) is the
+    rule's only memory. Returns (action, rear). Pure: ``xp`` is numpy (the C-MuJoCo
+    experiments) or jax.numpy (the batched feasibility checks).
     """
+    th = THRESHOLD
+    lo = xp.argmin(fx)
+    keep = (rear >= 0) & (fx[xp.clip(rear, 0, 3)] < -th / 2)
+    free = xp.where(lo == 2, ctl.FREE_RL, ctl.FREE_RR)
+    both_front = (fx[0] < -th) & (fx[1] < -th) & (xp.abs(beta) < PIVOT_LEAD)
+    relieve = xp.where(lo == 1, ctl.RELIEVE_FR_RL, ctl.RELIEVE_FL_RR)
+    front = xp.where(both_front, ctl.PIVOT_LEFT, relieve)
+    action = xp.where(fx[lo] > -th, ctl.ADVANCE, xp.where(lo < 2, front, free))
+    new_rear = xp.where((fx[lo] <= -th) & (lo >= 2), lo, NO_REAR)
+    action = xp.where(keep, xp.where(rear == 2, ctl.FREE_RL, ctl.FREE_RR), action)
+    return action, xp.where(keep, rear, new_rear)
+
+
+class ForceRule:
+    """:func:`force_rule` as a policy for :func:`run_experiment`: action 0 at the first decision."""
 
     def __init__(self):
-        self.rear: int | None = None
+        self.rear = NO_REAR
 
     def __call__(self, info: StepInfo | None, robot: SerialRobot) -> int:
         if info is None:
-            self.rear = None
+            self.rear = NO_REAR
             return ctl.ADVANCE
-        fx = info.fx
-        if self.rear is not None and fx[self.rear] < -THRESHOLD / 2:
-            return ctl.FREE_RL if self.rear == 2 else ctl.FREE_RR
-        self.rear = None
-        lo = int(np.argmin(fx))
-        if fx[lo] > -THRESHOLD:
-            return ctl.ADVANCE
-        if lo < 2:  # a front wheel is held back
-            if fx[0] < -THRESHOLD and fx[1] < -THRESHOLD and abs(info.beta) < PIVOT_LEAD:
-                return ctl.PIVOT_LEFT
-            return ctl.RELIEVE_FR_RL if lo == 1 else ctl.RELIEVE_FL_RR
-        self.rear = lo
-        return ctl.FREE_RL if lo == 2 else ctl.FREE_RR
+        action, self.rear = force_rule(info.fx, info.beta, self.rear)
+        return int(action)
 
 
 # Each experiment builds a fresh policy (the rule carries state between decisions).
@@ -92,7 +100,6 @@ def _roll_pitch(qpos: np.ndarray, beta: float) -> tuple[float, float]:
 
 
 def _on_step(yaw: float) -> Callable[[SerialRobot, dict], None]:
-    normal = np.array([math.cos(math.radians(yaw)), math.sin(math.radians(yaw))])
 
     def record(robot: SerialRobot, log: dict) -> None:
         d, ix = robot.d, robot.ix
@@ -111,8 +118,7 @@ def _on_step(yaw: float) -> Callable[[SerialRobot, dict], None]:
             milestones["front wheels past block"] = t
         if "rear wheels past block" not in milestones and np.all(wheels[2:, 0] > BLOCK_CLEAR):
             milestones["rear wheels past block"] = t
-        past = (wheels[:, :2] - np.array([STEP_NEAR, 0.0])) @ normal > 0.0
-        on = past & (wheels[:, 2] > STEP_TOP + 0.5 * RP.wheel_radius)
+        on = scenes.training_wheels_on_step(TRACK, yaw, wheels, RP)
         if "first wheel on step" not in milestones and np.any(on):
             milestones["first wheel on step"] = t
         if "all wheels on step" not in milestones and np.all(on):

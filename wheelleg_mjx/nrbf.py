@@ -90,15 +90,19 @@ def td_error(
     q_next: jax.Array,
     gamma: float | jax.Array,
     terminal: jax.Array,
+    end_value: float | jax.Array = 0.0,
 ) -> jax.Array:
-    """Temporal-difference error of eq. (5): δ = R + γ·max_a' Q(s', a')·(1 − terminal) − Q(s, a).
+    """Temporal-difference error of eq. (5): δ = R + γ·V(s') − Q(s, a).
+
+    V(s') = max_a' Q(s', a') while the returns go on, ``end_value`` where they end.
 
     reward ``[B]``, q_sa ``[B]`` = Q(s, a), q_next ``[B, 7]`` = Q(s', ·), terminal ``[B]`` bool
-    -> δ ``[B]``. ``terminal`` is true when the trial ended by success or failure at s', so no
-    value is bootstrapped from s' (q_next is then ignored, even if non-finite). A time-out is
-    NOT terminal: the trial was cut, not finished, so it bootstraps from Q(s', ·) as usual.
+    -> δ ``[B]``. ``terminal`` is true when the trial's returns ended at s' (a failure, or a
+    success with ``success_is_terminal``), so no value is bootstrapped from s' (q_next is then
+    ignored, even if non-finite) and ``end_value`` (``[B]`` or a scalar) stands for it. A
+    time-out is NOT terminal: the trial was cut, not finished, so it bootstraps as usual.
     """
-    future = jnp.where(terminal, 0.0, jnp.max(q_next, axis=-1))
+    future = jnp.where(terminal, end_value, jnp.max(q_next, axis=-1))
     return reward + gamma * future - q_sa
 
 
@@ -219,12 +223,14 @@ def q_learning_step(
     beta_next: jax.Array,
     terminal: jax.Array,
     valid: jax.Array,
+    end_value: jax.Array | float = 0.0,
 ) -> tuple[jax.Array, optax.OptState]:
     """Update the shared weights from B transitions (s, a, R, s'), eqs. (5) and (9).
 
     s ``[B, 4]`` and q ``[B, 7]`` from :func:`select_actions`, a_sym ``[B]``, reward ``[B]``
     (eq. 4 averaged over the period), fx_next ``[B, 4]`` and beta_next ``[B]`` at the end of the
-    period, terminal ``[B]`` (success or failure), valid ``[B]`` (which transitions count).
+    period, terminal ``[B]`` (the returns end at s'), valid ``[B]`` (which transitions count),
+    end_value ``[B]`` or scalar (V(s') of a terminal transition, :func:`td_error`).
     α comes from the number of completed trials (optax schedule). ``p.batch_update`` picks how
     the B transitions combine (:func:`batched_increment` for "mean",
     :func:`sequential_q_learning` for "sequential"); with B = 1 both are eq. (9) exactly.
@@ -245,10 +251,11 @@ def q_learning_step(
             s_next,
             terminal,
             valid,
+            end_value,
         )
     q_next = q_values(weights, s_next, grid)
     q_sa = jnp.take_along_axis(q, a_sym[:, None], axis=-1)[:, 0]
-    delta = td_error(reward, q_sa, q_next, p.gamma, terminal)  # eq. (5)
+    delta = td_error(reward, q_sa, q_next, p.gamma, terminal, end_value)  # eq. (5)
     inc = batched_increment(features(s, grid), a_sym, delta, valid)  # eq. (9), batched rule
     return apply_td_update(optimizer, opt_state, weights, inc, trials_done, p)
 
@@ -266,10 +273,12 @@ def sequential_q_learning(
     s_next: jax.Array,
     terminal: jax.Array,
     valid: jax.Array,
+    end_value: jax.Array | float = 0.0,
 ) -> tuple[jax.Array, optax.OptState]:
     """Eqs. (5) and (9) applied to B transitions one after another, robot 0 first.
 
-    s, s_next ``[B, 4]`` (eq. 7 states), a_sym, reward, terminal, valid ``[B]``. Transition b
+    s, s_next ``[B, 4]`` (eq. 7 states), a_sym, reward, terminal, valid ``[B]``, end_value
+    ``[B]`` or scalar (as in :func:`q_learning_step`). Transition b
     is the single-robot update of :func:`q_learning_step` against the weights that
     transitions 0 … b−1 left: Q(s_b, a_b) and max Q(s'_b, ·) are evaluated then, not when the
     actions were chosen. This is the paper's algorithm with B trials' experience interleaved
@@ -283,13 +292,14 @@ def sequential_q_learning(
 
     def one(carry, x):
         w, st = carry
-        phi_b, phi_next_b, a, r, end, ok = x
+        phi_b, phi_next_b, a, r, end, ok, v_end = x
         q_sa = jnp.where(ok, phi_b, 0.0) @ w[:, a]
         q_next = jnp.where(ok, phi_next_b, 0.0) @ w  # [7]
-        delta = td_error(r[None], q_sa[None], q_next[None], p.gamma, end[None])  # eq. (5)
+        delta = td_error(r[None], q_sa[None], q_next[None], p.gamma, end[None], v_end)  # eq. (5)
         inc = batched_increment(phi_b[None], a[None], delta, ok[None])  # eq. (9), B = 1
         return apply_td_update(optimizer, st, w, inc, trials_done, p), None
 
-    xs = (phi, phi_next, a_sym, reward, terminal, valid)
+    end_value = jnp.broadcast_to(jnp.asarray(end_value, reward.dtype), reward.shape)
+    xs = (phi, phi_next, a_sym, reward, terminal, valid, end_value)
     (weights, opt_state), _ = jax.lax.scan(one, (weights, opt_state), xs)
     return weights, opt_state

@@ -34,14 +34,20 @@ def _p(value: Any, unit: str, source: str, doc: str) -> Any:
     return dataclasses.field(default=value, metadata={"unit": unit, "source": source, "doc": doc})
 
 
-def _pytree(cls):
-    """Frozen dataclass registered as a JAX pytree whose fields are all leaves."""
+def _pytree_floats(cls):
+    """Frozen dataclass registered as a JAX pytree: its float fields are leaves, the rest static.
+
+    The MJX trainer closes over one robot as constants; the feasibility sweep passes a batch of
+    robots through the same control law, one per variant, as traced leaves.
+    """
     cls = dataclasses.dataclass(frozen=True)(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    return jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
+    fields = dataclasses.fields(cls)
+    data = [f.name for f in fields if type(f.default) is float]
+    meta = [f.name for f in fields if type(f.default) is not float]
+    return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
 
 
-@dataclasses.dataclass(frozen=True)
+@_pytree_floats
 class RobotParams:
     """Mechanism of the robot (paper section II, Fig. 1)."""
 
@@ -55,7 +61,22 @@ class RobotParams:
         "paper",
         "initial leg height, read as L_c: hip axis to wheel axle with the lower segment vertical",
     )
-    friction: float = _p(0.5, "-", "paper", "ground friction coefficient, pyramidal cone")
+    friction: float = _p(0.5, "-", "paper", "ground friction coefficient μ (Coulomb)")
+    cone: str = _p(
+        "pyramidal",
+        "-",
+        "paper: 'a pyramidal approximation for the friction model' (ODE's dContactApprox1). "
+        "MuJoCo's pyramidal cone bounds |f1| + |f2| ≤ μN (a diamond inside the Coulomb "
+        "circle), ODE's bounds each axis by μN (a square around it); 'elliptic' is the exact "
+        "Coulomb cone",
+        "friction cone (MJCF: pyramidal or elliptic)",
+    )
+    impratio: float = _p(
+        1.0,
+        "-",
+        "assumed: MuJoCo's default, friction as soft as the normal contact",
+        "ratio of frictional to normal constraint impedance",
+    )
     timestep: float = _p(0.001, "s", "paper", "simulation step")
     contact_timeconst: float = _p(
         0.01,
@@ -227,7 +248,7 @@ class RobotParams:
         return 2.0 * self.r_c**2 * self.k_h
 
 
-@_pytree
+@_pytree_floats
 class ControlParams:
     """Gains, rates and limits of the control layer (paper sections II-C and III)."""
 
@@ -292,7 +313,7 @@ class ControlParams:
     )
 
 
-@_pytree
+@_pytree_floats
 class LearnerParams:
     """Q-learning with an NRBF Q-function (paper section IV)."""
 
@@ -339,6 +360,14 @@ class LearnerParams:
         "time-out; only a failure (sideways, tipped) ends them. True makes reaching the top "
         "worth no more than stalling below it",
         "a success ends the returns of eq. (5) (no γ·max Q(s', ·) term)",
+    )
+    failure_value: float = _p(
+        0.0,
+        "m²/s²",
+        "assumed: eq. (5) does not say what a trial that ends by failure (the CoM 0.5 m "
+        "sideways, tipped over) is worth after its last transition. 0 ends the returns there, "
+        "as if the robot stood still for ever after",
+        "V(s') in the TD target of eq. (5) when a trial ends by failure",
     )
     batch_update: str = _p(
         "mean",

@@ -187,6 +187,7 @@ class SerialTrainer:
                 jnp.asarray([info.beta], jnp.float32),
                 jnp.asarray([terminal]),
                 jnp.asarray([valid]),
+                E.end_value(lp, jnp.int32(outcome))[None],
             )
             if valid:
                 rewards.append(info.reward)

@@ -244,6 +244,7 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
                 dec.beta,
                 dec.terminal,
                 valid,
+                dec.end_value,
             )
             w = jnp.where(learn, new_w, w)
             opt_state = jax.tree.map(lambda n, o: jnp.where(learn, n, o), new_opt, opt_state)

@@ -213,6 +213,41 @@ def training_step_pose(spec: TrainingSpec, yaw_deg: Any, p: RobotParams, xp=np) 
     return step_pose(yaw, spec.height, spec.step_distance, spec.step_depth, p, xp=xp)
 
 
+def step_face_distance(
+    wheel_pos: Any, signed_yaw_deg: Any, distance: float, p: RobotParams, xp=np
+) -> Any:
+    """``[4]`` signed distance (m) of each wheel centre beyond a step's near face, in plan view.
+
+    The step is turned by ``signed_yaw_deg`` (the mirror's sign applied) about the point where
+    its near face crosses the centreline, ``distance`` ahead of the front axle's start.
+    wheel_pos ``[4, 3]`` (m); negative before the face.
+    """
+    yaw = xp.asarray(signed_yaw_deg) * (math.pi / 180.0)
+    x0 = p.wheelbase / 2 + distance
+    return (wheel_pos[:, 0] - x0) * xp.cos(yaw) + wheel_pos[:, 1] * xp.sin(yaw)
+
+
+def wheels_on_step(
+    wheel_pos: Any, signed_yaw_deg: Any, height: float, distance: float, p: RobotParams, xp=np
+) -> Any:
+    """``[4]`` bool: each wheel centre is past the step's near face and above its top.
+
+    The one definition of a wheel "on the step" (paper IV-C: the trial ends when the four
+    wheels are on it): the centre lies beyond the near face (:func:`step_face_distance`) and
+    more than half a wheel radius above the top. wheel_pos ``[4, 3]`` (m).
+    """
+    past = step_face_distance(wheel_pos, signed_yaw_deg, distance, p, xp=xp) > 0.0
+    return past & (wheel_pos[:, 2] > height + 0.5 * p.wheel_radius)
+
+
+def training_wheels_on_step(
+    spec: TrainingSpec, yaw_deg: Any, wheel_pos: Any, p: RobotParams, xp=np
+) -> Any:
+    """:func:`wheels_on_step` for the training track's step at a trial yaw (mirror applied)."""
+    yaw = -yaw_deg if spec.mirror else yaw_deg
+    return wheels_on_step(wheel_pos, yaw, spec.height, spec.step_distance, p, xp=xp)
+
+
 def _step_xml(spec_yaw: float, mirror: bool, height, distance, depth, width, p) -> str:
     yaw = -spec_yaw if mirror else spec_yaw
     pos, quat = step_pose(yaw, height, distance, depth, p)
@@ -277,7 +312,8 @@ def scene_xml(spec: Any, p: RobotParams | None = None) -> str:
     p = p or RobotParams()
     return f"""<mujoco model="wheelleg_{type(spec).__name__.removesuffix("Spec").lower()}">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{p.timestep}" integrator="{p.integrator}" cone="pyramidal"
+  <option timestep="{p.timestep}" integrator="{p.integrator}" cone="{p.cone}"
+          impratio="{p.impratio:g}"
           iterations="{p.solver_iterations}" ls_iterations="{p.ls_iterations}"
           tolerance="{p.solver_tolerance:g}"/>
   <default>
