@@ -9,7 +9,7 @@ an action needs before it pays, which is what Boltzmann exploration has to stumb
 ``--random K`` then tries K sequences of uniformly random actions (what a learner whose
 Q-values differ by less than its temperature does) and counts those that lift a front wheel.
 
-    python benchmarks/hold_at_step.py [--yaw DEG] [--decisions N] [--random K]
+    python benchmarks/hold_at_step.py [--yaw DEG] [--decisions N] [--random K] [--set ...]
 """
 
 from __future__ import annotations
@@ -20,12 +20,14 @@ import mujoco
 import numpy as np
 
 from wheelleg_mjx import controller as ctl
-from wheelleg_mjx.cli import Parser
+from wheelleg_mjx import env as E
+from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides
 from wheelleg_mjx.model.scenes import load_scene
 from wheelleg_mjx.serial import SerialRobot
 
 APPROACH = 7  # decisions of action 0 from the home pose until the front wheels are stalled
 LIFTED = 0.15  # m, a front wheel centre this high is half-way up the 0.15 m step
+RISE = 0.05  # m: a front wheel this much higher than at the stall has started to climb
 
 
 def _snapshot(bot: SerialRobot):
@@ -56,18 +58,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--random", type=int, default=0, help="random-action sequences to try (default 0)"
     )
+    add_set_flag(p)
     args = p.parse_args(argv)
+    try:
+        config = apply_overrides(E.EnvConfig(), args.set)
+    except ValueError as e:
+        p.error(str(e))
     if not 0 <= args.yaw <= 45:
         p.error(f"--yaw must be in [0, 45] degrees, got {args.yaw}")
     if not 2 <= args.decisions <= 100:
         p.error(f"--decisions must be in [2, 100], got {args.decisions}")
     if not 0 <= args.random <= 1000:
         p.error(f"--random must be in [0, 1000], got {args.random}")
-    bot = SerialRobot(load_scene("step", distance=0.3, yaw=args.yaw))
+    bot = SerialRobot(load_scene("step", config.robot, distance=0.3, yaw=args.yaw), config)
     for _ in range(APPROACH):
         info = bot.decide(ctl.ADVANCE)
     print(f"stalled after {APPROACH * 0.3:.1f} s: f_x = {np.round(info.fx, 1)} N")
     snap = _snapshot(bot)
+    z_stall = bot.d.xpos[np.array(bot.ix.wheel_body)][:2, 2].copy()
     n = args.decisions
     sequences = {name: [a] * n for a, name in enumerate(ctl.ACTION_NAMES)}
     half = [ctl.RELIEVE_FR_RL] * 3 + [ctl.ADVANCE] * 3
@@ -79,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:28s} " + " ".join(f"{v * 1e3:4.1f}" for v in r))
         print(f"{'':28s} FL " + " ".join(f"{v * 100:4.1f}" for v in z[:, 0]))
         print(f"{'':28s} FR " + " ".join(f"{v * 100:4.1f}" for v in z[:, 1]))
+        risen = np.flatnonzero(np.any(z > z_stall + RISE, axis=1))
+        first = f"after {risen[0] + 1} decisions" if risen.size else f"not in {n} decisions"
+        print(f"{'':28s} a front wheel {RISE * 100:.0f} cm higher {first}")
     rng = np.random.default_rng(0)
     lifted, totals = 0, []
     for _ in range(args.random):

@@ -610,6 +610,28 @@ def test_eq4_rewards_climbing_the_step_not_stalling_against_it(step_bot):
     assert stall < 0.2 * climb, total
 
 
+def test_c3_the_climbing_action_shows_its_effect_within_two_decisions(step_bot):
+    # Criterion C3 of the calibration (docs/calibration.md): a 300 ms decision period presumes
+    # that the right crossing action shows its effect within one or two decisions. From the
+    # front wheels stalled against the step, relieving the FR+RL diagonal must raise FR and pay
+    # eq. (4) within two decisions, where holding action 1 pays nothing, and have it 5 cm up
+    # by the third.
+    rewards, heights = {}, {}
+    for action in (ctl.ADVANCE, ctl.RELIEVE_FR_RL):
+        step_bot.reset()
+        for _ in range(7):
+            step_bot.decide(ctl.ADVANCE)
+        z0 = step_bot.d.xpos[step_bot.ix.wheel_body[FR], 2]
+        rewards[action], heights[action] = [], []
+        for _ in range(3):
+            rewards[action].append(step_bot.decide(action).reward)
+            heights[action].append(step_bot.d.xpos[step_bot.ix.wheel_body[FR], 2] - z0)
+    climb, stall = rewards[ctl.RELIEVE_FR_RL], rewards[ctl.ADVANCE]
+    assert sum(climb[:2]) > 1e-3 and max(stall) < 1e-4, rewards
+    assert heights[ctl.RELIEVE_FR_RL][1] > 0.005 and heights[ctl.RELIEVE_FR_RL][2] > 0.05, heights
+    assert max(heights[ctl.ADVANCE]) < 0.005, heights
+
+
 def test_low_pass_by_hand():
     # y ← y + dt/(τ + dt)(x − y): with dt = 1 ms, τ = 4 ms the blend is 0.2.
     y = E.low_pass(jnp.float32(1.0), jnp.float32(6.0), 0.001, 0.004)
@@ -695,7 +717,7 @@ def test_rule_crosses_the_track_where_action_0_gets_stuck(track_bot):
         rule["milestones"]["front wheels past block"] < a0["milestones"]["front wheels past block"]
     )
     # The paper's success: all four wheels on the wheel-diameter step, which action 0 never
-    # gives (it stalls at the step's foot: `python -m wheelleg_mjx.experiments`, 40 s).
+    # gives (criterion C1: it stalls at the step's foot, `python -m wheelleg_mjx.experiments`).
     assert rule["milestones"]["all wheels on step"] is not None, rule
     assert sum(rule["actions"][1:]) > 0  # the rule really used other actions
     # Bounded: neither run tilts the chassis anywhere near tipping (measured: action 0 0.07 rad,

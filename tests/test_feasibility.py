@@ -13,7 +13,7 @@ from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
 from wheelleg_mjx import feasibility as F
 
-PLAN = F.Plan(yaws=(0.0,), mirrors=(False,), random_runs=1, trial_time=2.4, hold_decisions=2)
+PLAN = F.Plan(yaws=(0.0,), mirrors=(False,), random_runs=1, trial_time=2.4, hold_decisions=4)
 
 
 def test_grid_is_a_cartesian_product_over_the_set_values():
@@ -76,6 +76,7 @@ def _probe(**fields):
         max_y_between=np.zeros(n),
         y_at_step=np.full(n, np.nan),
         lift_time=np.full(n, np.inf),
+        hold_reward=np.zeros(n),
     )
     base.update({k: np.asarray(v) for k, v in fields.items()})
     return F.Probe(**base)
@@ -98,14 +99,17 @@ def test_summary_criteria_by_hand():
         y_at_step=[0.05, 0.0, 0.0, 0.08, 0.0, 0.0] + [np.nan] * 7,
         # relieving FR+RL lifts a front wheel after 2 decisions, freeing RR after 5
         lift_time=[inf] * 6 + [inf, 0.6, inf, inf, 1.5, inf, inf],
+        # and relieving FR+RL pays 0.012 m²/s² in one of its first two decisions
+        hold_reward=[0.0] * 6 + [0.0, 0.012, 0.004, 0.0, 0.001, 0.0, 0.0],
     )
-    row = F.summarise("x", probe, cases, 0.3, 30.0, 12)
+    row = F.summarise("x", probe, cases, 0.3, 30.0, 12, 0.01)
     assert row["rule_crossed"] == 1 and row["rule_cases"] == 2
     assert row["rule_failed"] == [(10.0, False)]
     assert row["random_crossed"] == 0.0 and row["random_front_on_step"] == 0.5
     assert row["hold_decisions_to_lift"]["relieve FR+RL"] == 2
     assert row["hold_decisions_to_lift"]["free RR"] == 5
-    assert row["best_hold_decisions"] == 2
+    assert row["best_hold_decisions"] == 2 and row["best_hold_reward"] == pytest.approx(0.012)
+    assert not F.summarise("x", probe, cases, 0.3, 30.0, 12, 0.02)["C3"]  # t above the reward
     assert row["advance_max_y_between"] == pytest.approx(0.25)
     assert row["advance_y_at_step"] == pytest.approx(0.08)
     assert (row["C1"], row["C2"], row["C3"], row["C4"]) == (True, False, True, True)
@@ -114,8 +118,25 @@ def test_summary_criteria_by_hand():
 
 @pytest.fixture(scope="module")
 def swept():
-    variants = F.make_variants(E.EnvConfig(), [], ["control.crossing_speed_factor=0.3,0.7"])
+    """The defaults and V_d slowed by 70% (factor 0.3), one program, two variants."""
+    variants = F.make_variants(E.EnvConfig(), [], ["control.crossing_speed_factor=0.7,0.3"])
     return variants, F.feasibility(variants, PLAN, log=lambda s: None)
+
+
+def _c_mujoco_decisions_to_lift(config: E.EnvConfig, action: int, decisions: int):
+    """The stall of the sweep, in C MuJoCo: decisions of ``action`` until a front wheel rose."""
+    from wheelleg_mjx.model import load_scene
+    from wheelleg_mjx.serial import SerialRobot
+
+    bot = SerialRobot(load_scene("step", config.robot, distance=F.STALL_DISTANCE), config)
+    for _ in range(F.STALL_APPROACH):
+        bot.decide(ctl.ADVANCE)
+    z0 = bot.d.xpos[np.array(bot.ix.wheel_body)][:2, 2].copy()
+    for k in range(decisions):
+        bot.decide(action)
+        if np.any(bot.d.xpos[np.array(bot.ix.wheel_body)][:2, 2] > z0 + F.LIFT):
+            return k + 1
+    return None
 
 
 def test_sweep_runs_every_variant_in_mjx(swept):
@@ -125,23 +146,21 @@ def test_sweep_runs_every_variant_in_mjx(swept):
         assert r["rule_cases"] == 1 and set(r) >= {"C1", "C2", "C3", "C4"}
         # 2.4 s from the start: nobody has reached the block, let alone the step
         assert r["rule_crossed"] == 0 and r["advance_crossed"] == 0 and r["C1"]
+        assert r["hold_decisions_to_lift"]["advance"] is None  # action 1 stays stalled
 
 
 def test_stall_in_mjx_matches_c_mujoco(swept):
     """The sweep's stall (block moved away, step at 0.3 m) against the same run in C MuJoCo.
 
-    After the approach, action 0 held for two more decisions lifts no front wheel in either.
+    With the defaults, relieving the FR+RL diagonal lifts a front wheel by ``LIFT`` within a
+    few decisions in both engines (within one decision of each other); with V_d slowed by
+    70% it does not within ``PLAN.hold_decisions``.
     """
-    from wheelleg_mjx.model import load_scene
-    from wheelleg_mjx.serial import SerialRobot
-
-    _, rows = swept
-    assert rows[0]["hold_decisions_to_lift"]["advance"] is None
-    bot = SerialRobot(load_scene("step", distance=F.STALL_DISTANCE))
-    for _ in range(F.STALL_APPROACH):
-        bot.decide(ctl.ADVANCE)
-    z0 = bot.d.xpos[np.array(bot.ix.wheel_body)][:2, 2].copy()
-    for _ in range(PLAN.hold_decisions):
-        bot.decide(ctl.ADVANCE)
-    z = bot.d.xpos[np.array(bot.ix.wheel_body)][:2, 2]
-    assert np.all(z < z0 + F.LIFT)
+    variants, rows = swept
+    action = ctl.RELIEVE_FR_RL
+    name = ctl.ACTION_NAMES[action]
+    want = _c_mujoco_decisions_to_lift(variants[0].config, action, PLAN.hold_decisions)
+    got = rows[0]["hold_decisions_to_lift"][name]
+    assert want is not None and got is not None and abs(got - want) <= 1, (got, want)
+    assert rows[0]["best_hold_reward"] > rows[1]["best_hold_reward"]
+    assert rows[1]["hold_decisions_to_lift"][name] is None

@@ -19,6 +19,7 @@ import numpy as np
 from mujoco import mjx
 
 from wheelleg_mjx import controller as ctl
+from wheelleg_mjx import nrbf
 from wheelleg_mjx.model import scenes
 from wheelleg_mjx.params import ControlParams, LearnerParams, RobotParams
 
@@ -36,6 +37,7 @@ OUTCOME_NAMES = ("running", "success", "lateral", "tipped", "timeout", "blowup")
 MJX_INTEGRATORS = ("Euler", "implicitfast")  # MJCF spellings; what both MJX and C MuJoCo run
 BATCH_UPDATES = ("mean", "sequential")  # LearnerParams.batch_update
 CONES = ("pyramidal", "elliptic")  # RobotParams.cone, MJCF spellings
+INITIAL_Q = ("zero", "flat")  # LearnerParams.initial_q
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,6 +74,10 @@ class EnvConfig:
             raise ValueError(f"robot.cone must be one of {', '.join(CONES)}, got {rp.cone!r}")
         if not rp.impratio >= 1:
             raise ValueError(f"robot.impratio must be at least 1, got {rp.impratio}")
+        if lp.initial_q not in INITIAL_Q:
+            raise ValueError(
+                f"learner.initial_q must be one of {', '.join(INITIAL_Q)}, got {lp.initial_q!r}"
+            )
         if lp.batch_update not in BATCH_UPDATES:
             raise ValueError(
                 f"learner.batch_update must be one of {', '.join(BATCH_UPDATES)}, "
@@ -295,6 +301,24 @@ def ends_returns(lp: LearnerParams, outcome: jax.Array) -> jax.Array:
     """
     failure = (outcome == LATERAL) | (outcome == TIPPED) | (outcome == BLOWUP)
     return failure | ((outcome == SUCCESS) & lp.success_is_terminal)
+
+
+def flat_ground_returns(config: EnvConfig) -> np.ndarray:
+    """``[7]`` Q-values each action would have on flat ground, held for ever: R / (1 − γ).
+
+    R is eq. (4) at the action's own desired velocity: V_d² for action 1, (factor·V_d)² for
+    actions 2-7 (section IV-A's slow-down). Symmetric-frame order (pairs have equal values).
+    """
+    cp, lp = config.control, config.learner
+    v = np.full(7, cp.speed * cp.crossing_speed_factor)
+    v[ctl.ADVANCE] = cp.speed
+    return (v**2 / (1.0 - lp.gamma)).astype(np.float32)
+
+
+def initial_weights(config: EnvConfig, n_units: int) -> jax.Array:
+    """The NRBF weights ``[n_units, 7]`` a run starts from (``learner.initial_q``)."""
+    q0 = flat_ground_returns(config) if config.learner.initial_q == "flat" else None
+    return nrbf.init_weights(n_units, q0)
 
 
 def end_value(lp: LearnerParams, outcome: jax.Array) -> jax.Array:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
@@ -12,7 +13,8 @@ from typing import Any
 import numpy as np
 
 from wheelleg_mjx import controller as ctl
-from wheelleg_mjx.cli import Parser
+from wheelleg_mjx import env as E
+from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides
 from wheelleg_mjx.model import TrainingSpec, load_scene, scenes
 from wheelleg_mjx.params import RobotParams
 from wheelleg_mjx.serial import SerialRobot, StepInfo
@@ -99,7 +101,8 @@ def _roll_pitch(qpos: np.ndarray, beta: float) -> tuple[float, float]:
     return roll, pitch
 
 
-def _on_step(yaw: float) -> Callable[[SerialRobot, dict], None]:
+def _on_step(yaw: float, mirror: bool = False) -> Callable[[SerialRobot, dict], None]:
+    track = dataclasses.replace(TRACK, mirror=mirror)
 
     def record(robot: SerialRobot, log: dict) -> None:
         d, ix = robot.d, robot.ix
@@ -118,7 +121,7 @@ def _on_step(yaw: float) -> Callable[[SerialRobot, dict], None]:
             milestones["front wheels past block"] = t
         if "rear wheels past block" not in milestones and np.all(wheels[2:, 0] > BLOCK_CLEAR):
             milestones["rear wheels past block"] = t
-        on = scenes.training_wheels_on_step(TRACK, yaw, wheels, RP)
+        on = scenes.training_wheels_on_step(track, yaw, wheels, robot.config.robot)
         if "first wheel on step" not in milestones and np.any(on):
             milestones["first wheel on step"] = t
         if "all wheels on step" not in milestones and np.all(on):
@@ -136,19 +139,23 @@ MILESTONES = (
 
 
 def run_experiment(
-    policy: Policy | str, seconds: float, yaw: float = 0.0, robot: SerialRobot | None = None
+    policy: Policy | str,
+    seconds: float,
+    yaw: float = 0.0,
+    robot: SerialRobot | None = None,
+    mirror: bool = False,
 ) -> dict[str, Any]:
     """Run ``policy`` for ``seconds`` simulated on the training track with the step at ``yaw``.
 
     ``policy(info, robot) -> action`` is called every decision period (``info`` is None at the
     first one), or a name of :data:`POLICIES` (a fresh one is built). A ``robot`` built on the
-    same track may be passed to reuse its compiled step. Returns max x, max |y|, max |roll|,
-    |pitch|, the largest drive and SEA torques, the actions' histogram and the milestone times
-    (s, or None if not reached).
+    same track (and ``mirror`` side) may be passed to reuse its compiled step. Returns max x,
+    max |y|, max |roll|, |pitch|, the largest drive and SEA torques, the actions' histogram and
+    the milestone times (s, or None if not reached).
     """
     if isinstance(policy, str):
         policy = POLICIES[policy]()
-    robot = robot or SerialRobot(load_scene("training", yaw=yaw))
+    robot = robot or SerialRobot(load_scene("training", yaw=yaw, mirror=mirror))
     robot.reset()
     log: dict[str, Any] = dict(
         max_roll=0.0,
@@ -159,7 +166,7 @@ def run_experiment(
         max_sea=0.0,
         milestones={},
     )
-    record = _on_step(yaw)
+    record = _on_step(yaw, mirror)
     counts = np.zeros(7, int)
     info = None
     decisions = int(round(seconds / robot.config.learner.decision_period))
@@ -261,13 +268,20 @@ def main(argv: list[str] | None = None) -> int:
         help="simulated seconds of each run (default: 40 each)",
     )
     p.add_argument("--yaw", type=_yaw, default=0.0, help="step yaw in degrees, [0, 90]")
+    p.add_argument("--mirror", action="store_true", help="the block before the left wheels")
+    add_set_flag(p)
     args = p.parse_args(argv)
-    robot = SerialRobot(load_scene("training", yaw=args.yaw))
+    try:
+        config = apply_overrides(E.EnvConfig(), args.set)
+    except ValueError as e:
+        p.error(str(e))
+    scene = load_scene("training", config.robot, yaw=args.yaw, mirror=args.mirror)
+    robot = SerialRobot(scene, config)
     durations = {"action 0 only": 40.0, "eq. (1) rule": 40.0}
     results = {}
     for name, default in durations.items():
         seconds = args.seconds if args.seconds is not None else default
-        results[name] = run_experiment(name, seconds, args.yaw, robot)
+        results[name] = run_experiment(name, seconds, args.yaw, robot, args.mirror)
     print(report(results, args.yaw))
     return 0
 

@@ -13,7 +13,8 @@ with every variant × yaw × mirror side × policy run as one robot of one jitte
   exploration does while the Q-values differ by less than the temperature): the share of
   trials in which a front wheel gets onto the step, and the share in which all four do;
 - **the stall**: from the front wheels stalled against a step (yaw 0), the decisions each
-  held action needs before a front wheel is ``LIFT`` higher (C3 wants one or two).
+  held action needs before a front wheel is ``LIFT`` higher, and the eq. (4) reward of its
+  first two decisions (C3 wants one that pays at least the temperature within two).
 
 Variants that share their static settings (cone, integrator, solver iterations, learner) run
 in one program: their MJX models are stacked along a batch axis and their robot and control
@@ -78,6 +79,7 @@ class Probe(NamedTuple):
     max_y_between: jax.Array  # largest |y| with the rear wheels past the block, front before step
     y_at_step: jax.Array  # |y| when a front wheel first reached the step's foot (nan: never)
     lift_time: jax.Array  # s of holding after the stall until a front wheel rose LIFT (inf)
+    hold_reward: jax.Array  # largest eq. (4) reward of the first two held decisions (m²/s²)
 
 
 def make_variants(base: E.EnvConfig, sets: list[str], grid: list[str]) -> list[Variant]:
@@ -206,7 +208,8 @@ def _trial(cfg: E.EnvConfig, sc: _Scene, decisions: int):
         )
         data, carry = _start(mx, qpos, act, sc.ix)
         inf = jnp.asarray(jnp.inf, jnp.float32)
-        probe = Probe(inf, jnp.asarray(False), inf, jnp.float32(0), jnp.float32(jnp.nan), inf)
+        zero = jnp.float32(0)
+        probe = Probe(inf, jnp.asarray(False), inf, zero, jnp.float32(jnp.nan), inf, zero)
         z_stall = jnp.zeros(2, jnp.float32)
 
         def decision(c, k):
@@ -238,6 +241,8 @@ def _trial(cfg: E.EnvConfig, sc: _Scene, decisions: int):
             at_step = jnp.max(face[:2]) >= touch
             z_stall = jnp.where(k == STALL_APPROACH - 1, wheels[:2, 2], z_stall)
             lifted = (k >= STALL_APPROACH) & jnp.any(wheels[:2, 2] > z_stall + LIFT)
+            early = (k >= STALL_APPROACH) & (k < STALL_APPROACH + 2)
+            reward = carry.reward_sum / cfg.physics_steps_per_decision
             probe = Probe(
                 success_time=jnp.where(racing & jnp.all(on), t, probe.success_time),
                 front_on_step=probe.front_on_step | (racing & jnp.any(on[:2])),
@@ -252,6 +257,9 @@ def _trial(cfg: E.EnvConfig, sc: _Scene, decisions: int):
                     lifted & ~jnp.isfinite(probe.lift_time),
                     t - STALL_APPROACH * lp.decision_period,
                     probe.lift_time,
+                ),
+                hold_reward=jnp.where(
+                    early, jnp.maximum(probe.hold_reward, reward), probe.hold_reward
                 ),
             )
             return (data, carry, rear, learning, z_stall, probe), None
@@ -332,18 +340,32 @@ def run_group(variants: list[Variant], plan: Plan, log=print) -> list[dict[str, 
             period,
             trial_decisions * period,
             plan.hold_decisions,
+            cfg.learner.temperature,
         )
         for v in range(n_v)
     ]
 
 
 def summarise(
-    name: str, probe: Probe, cases: Case, period: float, trial_time: float, hold: int
+    name: str,
+    probe: Probe,
+    cases: Case,
+    period: float,
+    trial_time: float,
+    hold: int,
+    temperature: float,
 ) -> dict[str, Any]:
     """One variant's row: criteria C1-C4 and the numbers behind them.
 
     probe: the variant's :class:`Probe` ``[C]`` (NumPy); cases: :func:`make_cases`; period: the
-    decision period; trial_time: the track trials' length; hold: the stall cases' decisions.
+    decision period; trial_time: the track trials' length; hold: the stall cases' decisions;
+    temperature: the learner's t of eq. (6).
+
+    C1: action 1 alone gets all four wheels onto the step at no yaw. C2: the rule crosses at
+    every yaw and side. C3: from the stall, some crossing action earns an eq. (4) reward of at
+    least t within its first two decisions (a reward Boltzmann exploration can tell from
+    stalling). C4: action 1 leaves the corridor nowhere, reaches the step at every yaw and is
+    within ``RECENTRED`` of the centreline when it does.
     """
     success = probe.success_time <= trial_time + 1e-6
     crossed = success & ~(probe.exit_time < probe.success_time)
@@ -352,6 +374,8 @@ def summarise(
     lifts = [probe.lift_time[i] for i in stall[np.argsort(cases.hold_action[stall])]]
     to_lift = [int(round(t / period)) if t <= hold * period + 1e-6 else None for t in lifts]
     best = min((h for h in to_lift[1:] if h is not None), default=None)
+    order = stall[np.argsort(cases.hold_action[stall])]
+    early = [float(probe.hold_reward[i]) for i in order]
     y_at = probe.y_at_step[adv]
     row = {
         "variant": name,
@@ -374,10 +398,13 @@ def summarise(
         "random_crossed": float(crossed[rnd].mean()) if rnd.any() else None,
         "hold_decisions_to_lift": dict(zip(ctl.ACTION_NAMES, to_lift, strict=True)),
         "best_hold_decisions": best,
+        "hold_reward_first_two": dict(zip(ctl.ACTION_NAMES, early, strict=True)),
+        "best_hold_reward": max(early[1:]),
+        "temperature": temperature,
     }
     row["C1"] = row["advance_crossed"] == 0
     row["C2"] = row["rule_crossed"] == row["rule_cases"]
-    row["C3"] = best is not None and best <= 2
+    row["C3"] = row["best_hold_reward"] >= temperature
     row["C4"] = (
         row["advance_exits"] == 0
         and row["advance_reached_step"] == int(adv.sum())
@@ -395,9 +422,10 @@ def table(rows: list[dict[str, Any]]) -> str:
     """The rows as a Markdown table."""
     head = (
         "| variant | C1 | C2 | C3 | C4 | rule crossed | action-1 crossed | action-1 max |y| "
-        "between / at step (m) | random: front up, all up | hold decisions to lift (a1..a7) |"
+        "between / at step (m) | random: front up, all up | hold decisions to lift (a1..a7) "
+        "| best reward in two held decisions (10⁻³ m²/s²) |"
     )
-    lines = [head, "|---|---|---|---|---|---:|---:|---|---|---|"]
+    lines = [head, "|---|---|---|---|---|---:|---:|---|---|---|---:|"]
     ok = {True: "yes", False: "no"}
     for r in rows:
         holds = " ".join("–" if h is None else str(h) for h in r["hold_decisions_to_lift"].values())
@@ -406,7 +434,8 @@ def table(rows: list[dict[str, Any]]) -> str:
             f"| {r['variant']} | {ok[r['C1']]} | {ok[r['C2']]} | {ok[r['C3']]} | {ok[r['C4']]} "
             f"| {r['rule_crossed']}/{r['rule_cases']} | {r['advance_crossed']} "
             f"| {r['advance_max_y_between']:.2f} / {'–' if at is None else f'{at:.2f}'} "
-            f"| {_share(r['random_front_on_step'])}, {_share(r['random_crossed'])} | {holds} |"
+            f"| {_share(r['random_front_on_step'])}, {_share(r['random_crossed'])} | {holds} "
+            f"| {r['best_hold_reward'] * 1e3:.1f} |"
         )
     return "\n".join(lines)
 

@@ -48,9 +48,16 @@ def make_grid(force_scale: float, n_force: int = 5, n_pivot: int = 3) -> Grid:
     return Grid(jnp.asarray(centres, jnp.float32), jnp.asarray(widths, jnp.float32))
 
 
-def init_weights(n_units: int = 375) -> jax.Array:
-    """Initial NRBF weights: zeros ``[n_units, 7]`` float32 (all Q-values start at 0)."""
-    return jnp.zeros((n_units, N_ACTIONS), jnp.float32)
+def init_weights(n_units: int = 375, q0: jax.Array | None = None) -> jax.Array:
+    """Initial NRBF weights ``[n_units, 7]`` float32: Q(s, a) = q0[a] everywhere (eq. 8).
+
+    The features of eq. (8) sum to 1, so a unit's weights equal to ``q0`` (``[7]``, symmetric
+    frame) make Q(s, ·) = q0 at every state; ``q0=None`` is all zeros.
+    """
+    if q0 is None:
+        return jnp.zeros((n_units, N_ACTIONS), jnp.float32)
+    q0 = jnp.asarray(q0, jnp.float32)
+    return jnp.broadcast_to(q0, (n_units, N_ACTIONS)).astype(jnp.float32)
 
 
 def features(s: jax.Array, grid: Grid) -> jax.Array:

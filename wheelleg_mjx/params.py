@@ -361,6 +361,16 @@ class LearnerParams:
         "worth no more than stalling below it",
         "a success ends the returns of eq. (5) (no γ·max Q(s', ·) term)",
     )
+    initial_q: str = _p(
+        "zero",
+        "-",
+        "assumed: the paper does not give the initial weights. 'zero': every Q-value starts at 0. "
+        "'flat': each action starts at its return on flat ground, R/(1 − γ) with R of eq. (4) "
+        "at its own V_d (the full V_d for action 1, the slowed one for actions 2-7): the "
+        "regular mode is preferred wherever nothing was learned, and a crossing action is "
+        "tried where the regular mode has been found to stall",
+        "initial NRBF weights",
+    )
     failure_value: float = _p(
         0.0,
         "m²/s²",

@@ -124,7 +124,7 @@ class SerialTrainer:
         lp = cfg.learner
         self.grid = nrbf.make_grid(lp.force_scale)
         self.optimizer = nrbf.make_optimizer(lp)
-        self.weights = nrbf.init_weights(self.grid.centres.shape[0])
+        self.weights = E.initial_weights(cfg, self.grid.centres.shape[0])
         self.opt_state = self.optimizer.init(self.weights)
         self.trials_done = 0
         self.key = jax.random.PRNGKey(seed)

@@ -135,7 +135,7 @@ def evaluation_yaws(yaw_max: float, num_envs: int) -> np.ndarray:
 
 
 def init_train_state(trainer: Trainer, seed: int) -> TrainState:
-    weights = nrbf.init_weights(trainer.grid.centres.shape[0])
+    weights = E.initial_weights(trainer.env.config, trainer.grid.centres.shape[0])
     return TrainState(
         weights=weights,
         opt_state=trainer.optimizer.init(weights),
