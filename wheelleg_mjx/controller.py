@@ -430,9 +430,8 @@ def pivot_reference(
 ) -> ControllerState:
     """Steering set-point: course keeping in action 1, held in 2-5, ramped in 6-7 (III-A, III-D)."""
     dt = rp.timestep
-    target = jnp.clip(
-        -cp.course_k_y * s.lateral - cp.course_k_psi * s.heading, -rp.pivot_range, rp.pivot_range
-    )
+    limit = jnp.minimum(cp.course_max, rp.pivot_range)
+    target = jnp.clip(-cp.course_k_y * s.lateral - cp.course_k_psi * s.heading, -limit, limit)
     step = cp.course_rate * dt
     steer = state.beta_ref + jnp.clip(target - state.beta_ref, -step, step)
     ramp = (

@@ -99,11 +99,21 @@ class RobotParams:
         "L_b, upper segment from hip to knee",
     )
     upper_mass: float = _p(0.3, "kg", "assumed, a light aluminium lever", "upper segment")
-    lower_mass: float = _p(0.2, "kg", "assumed, a light aluminium link", "lower segment")
-    wheel_mass: float = _p(
-        0.3,
+    lower_mass: float = _p(
+        0.1,
         "kg",
-        "assumed, a light wheel with a small geared hub motor",
+        "calibrated (C3, docs/calibration.md): a 21 cm aluminium link with its pulley. A relieved "
+        "front wheel climbs the step by wall friction against the weight of the wheel, this link "
+        "and half the upper one; with the wheel below, a stalled front wheel rises 5 cm after 6 "
+        "held decisions instead of 10 (C MuJoCo, 2026-12-16)",
+        "lower segment",
+    )
+    wheel_mass: float = _p(
+        0.2,
+        "kg",
+        "calibrated (C3, docs/calibration.md): a 15 cm wheel with a small geared hub motor; "
+        "together with the lower segment above, it brings the climb from 10 to 6 decisions, and "
+        "to 3 with the crossing V_d below",
         "wheel",
     )
     chassis_half_length: float = _p(
@@ -259,10 +269,15 @@ class ControlParams:
         "V_d, desired velocity (the 'initial speed' of section IV-C)",
     )
     crossing_speed_factor: float = _p(
-        0.3,
+        0.7,
         "-",
-        "paper",
-        "V_d is slowed by 70% in actions 2-7 (section IV-A)",
+        "calibrated (C3, docs/calibration.md): the paper slows V_d in actions 2-7 'e.g. by 70%' "
+        "(IV-A) and leaves the value open. Measured from a stall at the step (C MuJoCo, "
+        "2026-12-16): 0.3 lifts the relieved front wheel 5 cm after 10 held decisions, 0.5 "
+        "after 5, 0.7 after 4 (3 with the lighter wheel and lower segment). On flat ground a "
+        "crossing action still earns 0.7² = 49% of action 1's eq. (4) reward, so the regular "
+        "mode keeps its priority there",
+        "factor on V_d in actions 2-7 (section IV-A)",
     )
     k_omega: float = _p(
         2.0,
@@ -305,6 +320,15 @@ class ControlParams:
     pivot_rate: float = _p(0.25, "rad/s", "assumed", "actions 6-7: steering pivot speed")
     course_k_y: float = _p(1.5, "rad/m", "assumed", "action 1 steering: gain on lateral offset")
     course_k_psi: float = _p(1.5, "rad/rad", "assumed", "action 1 steering: gain on heading")
+    course_max: float = _p(
+        0.5,
+        "rad",
+        "assumed: the pivot's whole range, as before this limit existed. Actions 2-5 hold the "
+        "pivot where action 1 left it (III-A), and a crossing mode entered with the pivot "
+        "turned far curves the robot off the track; a smaller limit keeps action 1's "
+        "corrections small",
+        "action 1 steering: largest |β| of the course-keeping set-point",
+    )
     course_rate: float = _p(
         0.5,
         "rad/s",
