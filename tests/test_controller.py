@@ -704,7 +704,7 @@ def track_bot() -> SerialRobot:
 
 
 A0_SECONDS = 15.0  # s: action 0 clears the block only at ≈ 20 s
-RULE_SECONDS = 36.0  # s: the rule clears the block at ≈ 10 s and has all wheels up at ≈ 33 s
+RULE_SECONDS = 36.0  # s: the rule clears the block at ≈ 7.5 s and has all wheels up at ≈ 20 s
 
 
 def test_rule_crosses_the_track_where_action_0_gets_stuck(track_bot):
