@@ -190,18 +190,18 @@ def test_bad_flags_give_one_line_and_exit_2(args, message):
 def test_set_changes_parameters_and_is_kept_in_the_config():
     """--set reaches the parameter table, the compiled robot and config.json (hence --resume)."""
     args = T._parser().parse_args(
-        ["--set", "control.k_omega=0.5", "--set", "robot.wheel_mass=0.2"]
+        ["--set", "control.k_omega=0.5", "--set", "robot.wheel_mass=0.35"]
         + ["--set", "robot.leg_collisions=true", "--set", "control.k_omega=1.5"]  # last one wins
         + ["--set", "robot.integrator=Euler", "--set", "robot.contact_timeconst=0.02"]
         + ["--set", "learner.batch_update=sequential"]
     )
     config = T.config_from_args(args)
     assert config.env.control.k_omega == 1.5 and config.env.robot.leg_collisions is True
-    assert config.env.robot.wheel_mass == 0.2
+    assert config.env.robot.wheel_mass == 0.35 != E.EnvConfig().robot.wheel_mass
     assert dataclasses.replace(config.env.control, k_omega=2.0) == E.EnvConfig().control
     m = mujoco.MjModel.from_xml_string(scenes.scene_xml(config.env.track, config.env.robot))
     assert config.env.learner.batch_update == "sequential"
-    assert m.body_mass[m.body("fl_wheel").id] == pytest.approx(0.2)
+    assert m.body_mass[m.body("fl_wheel").id] == pytest.approx(0.35)
     assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
     np.testing.assert_allclose(m.geom_solref, [[0.02, 1.0]] * m.ngeom)
     again = T.TrainConfig.from_json(json.loads(json.dumps(config.to_json())))

@@ -66,7 +66,7 @@ def add_set_flag(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="SECTION.NAME=VALUE",
         help="change one parameter of docs/parameters.md (sections: robot, control, learner, "
-        "track), e.g. --set control.k_omega=1 --set robot.wheel_mass=0.2; repeatable, "
+        "track), e.g. --set control.k_omega=1 --set robot.wheel_mass=0.3; repeatable, "
         "recorded in the run's config",
     )
 
