@@ -29,7 +29,7 @@ TILT_BOUND = 0.35  # rad, realism guard: nothing in these runs should tilt the c
 # N·m: the spring realises τ, and a fast external knock deflects it quicker than the 6 rad/s
 # motor follows (measured 1.07 N·m over the limit under the 30 N·m knock below)
 SEA_SLACK = 1.5
-LEG_WEIGHT = robot.GRAVITY * (RP.wheel_mass + RP.lower_mass + RP.upper_mass / 2)  # ≈ 6.4 N
+LEG_WEIGHT = robot.GRAVITY * (RP.wheel_mass + RP.lower_mass + RP.upper_mass / 2)  # ≈ 4.4 N
 
 
 # ----------------------------------------------------------------------------- fixtures
@@ -510,7 +510,7 @@ def test_driving_baseline_is_even(driving):
 def test_kernel_modulation_moves_load_between_diagonals(bot, driving, action, lowered, raised):
     base = driving[2]
     forces, _, height, tilts = hold(bot, driving, action)
-    # The relieved pair keeps ≈ its own leg weight (6.4 N) plus the 0.02 N·m margin: ≥ 10 N less
+    # The relieved pair keeps ≈ its own leg weight (4.4 N) plus the 0.02 N·m margin: ≥ 10 N less
     # than the even 24.5 N; the other diagonal takes it. The wrench, hence posture, is unchanged.
     assert np.all(forces[lowered] < base[lowered] - 10.0), forces
     assert np.all(forces[raised] > base[raised] + 10.0), forces
@@ -522,7 +522,7 @@ def test_kernel_modulation_moves_load_between_diagonals(bot, driving, action, lo
 @pytest.mark.parametrize("action, freed", [(ctl.FREE_RL, RL), (ctl.FREE_RR, RR)])
 def test_com_displacement_frees_a_rear_wheel(bot, driving, action, freed):
     forces, _, height, tilts = hold(bot, driving, action)
-    # τ = 0 on the freed hip leaves the wheel with only its own leg's weight (6.4 N) plus the
+    # τ = 0 on the freed hip leaves the wheel with only its own leg's weight (4.4 N) plus the
     # SEA loop's lag and the moving chassis: measured ≈ 7 N, bound 2 N above the leg weight.
     assert forces[freed] < LEG_WEIGHT + 2.0, forces
     others = [i for i in range(4) if i != freed]
