@@ -82,10 +82,10 @@ class RobotParams:
         0.01,
         "s",
         "assumed (the paper's ODE contact parameters are not published): 10 time steps; a "
-        "standing robot's wheels sink 0.06 mm into the ground. Sessions 1-5 used 0.005 s; "
+        "standing robot's wheels sink 0.06 mm into the ground. Until 2026-12-14 it was 0.005 s; "
         "0.01 s passes every model and controller test and made the trainer 13% faster on an "
         "H100 (2.88 → 3.24 M steps/s at 16,384 robots, one machine), while MuJoCo's default "
-        "0.02 s fails four of them (benchmarks/RESULTS.md, session 6)",
+        "0.02 s fails four of them (benchmarks/RESULTS.md, measured 2026-12-14)",
         "contact solref time constant",
     )
     contact_dampratio: float = _p(
@@ -213,7 +213,7 @@ class RobotParams:
         "-",
         "assumed: a cap, not a target. From its warm start a converged step needed at most 7 "
         "(36 s of the hand rule, C MuJoCo); a cap of 4 left 1% of steps off by more than "
-        "0.19 rad/s after one step (benchmarks/RESULTS.md, session 6)",
+        "0.19 rad/s after one step (benchmarks/RESULTS.md, measured 2026-12-14)",
         "constraint solver iterations, at most",
     )
     ls_iterations: int = _p(
@@ -221,7 +221,7 @@ class RobotParams:
         "-",
         "assumed: 4 instead of 8 made the trainer 8% faster on an H100 (2.65 → 2.86 M steps/s "
         "at 16,384 robots, one machine) with every model and controller test passing at "
-        "tolerance 1e-6 (benchmarks/RESULTS.md, session 5)",
+        "tolerance 1e-6 (benchmarks/RESULTS.md, measured 2026-12-14)",
         "line-search iterations of the solver",
     )
     integrator: str = _p(
@@ -238,7 +238,7 @@ class RobotParams:
         "assumed, 100× MuJoCo's default 1e-8: a batched MJX solver iterates until its slowest "
         "robot converges, and 1e-6 made the trainer 16% faster on an H100 (2.27 → 2.63 M "
         "steps/s at 16,384 robots, one machine) with every model and controller test passing "
-        "(benchmarks/RESULTS.md, session 4)",
+        "(benchmarks/RESULTS.md, measured 2026-12-14)",
         "constraint solver tolerance (cost improvement and gradient)",
     )
 
