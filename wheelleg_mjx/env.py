@@ -156,21 +156,30 @@ class Env:
     step_geom: int = 0
     home_qpos: np.ndarray = dataclasses.field(repr=False, hash=False, compare=False, default=None)
     home_act: np.ndarray = dataclasses.field(repr=False, hash=False, compare=False, default=None)
+    # Another scene's spec (cylinder, beams, step, or a training track with its yaw baked in),
+    # or None for the training track of ``config.track`` with each trial's yaw in EnvState.
+    scene: Any = None
 
 
-def make_env(config: EnvConfig | None = None) -> Env:
-    """Compile the training track for C MuJoCo and MJX."""
+def make_env(config: EnvConfig | None = None, scene: Any = None) -> Env:
+    """Compile the training track (or the scene of spec ``scene``) for C MuJoCo and MJX.
+
+    With a ``scene``, a trial succeeds when every wheel is past its obstacle
+    (:func:`scenes.wheels_past_obstacle`) and the trial's yaw leaves the model unchanged.
+    """
     config = config or EnvConfig()
-    m = mujoco.MjModel.from_xml_string(scenes.scene_xml(config.track, config.robot))
+    spec = config.track if scene is None else scene
+    m = mujoco.MjModel.from_xml_string(scenes.scene_xml(spec, config.robot))
     key = m.key("home")
     return Env(
         config=config,
         mj_model=m,
         mx=mjx.put_model(m),
         ix=ctl.RobotIndex.from_model(m),
-        step_geom=int(m.geom(scenes.STEP_GEOM).id),
+        step_geom=int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, scenes.STEP_GEOM)),
         home_qpos=np.array(key.qpos),
         home_act=np.array(key.act),
+        scene=scene,
     )
 
 
@@ -229,6 +238,8 @@ def low_pass(y: jax.Array, x: jax.Array, dt: float, tau: float) -> jax.Array:
 
 def step_model(env: Env, yaw: jax.Array) -> Any:
     """The MJX model of the track with the step turned by ``yaw`` degrees (traced)."""
+    if env.scene is not None:
+        return env.mx
     pos, quat = scenes.training_step_pose(env.config.track, yaw, env.config.robot, xp=jnp)
     return env.mx.replace(
         geom_pos=env.mx.geom_pos.at[env.step_geom].set(pos),
@@ -257,6 +268,8 @@ def reset(env: Env, yaw: jax.Array) -> EnvState:
 def _wheels_on_step(env: Env, yaw: jax.Array, wheel_pos: jax.Array) -> jax.Array:
     """[] bool: all four wheels on the training step (:func:`scenes.training_wheels_on_step`)."""
     t, p = env.config.track, env.config.robot
+    if env.scene is not None:
+        return jnp.all(scenes.wheels_past_obstacle(env.scene, wheel_pos, p, xp=jnp))
     return jnp.all(scenes.training_wheels_on_step(t, yaw, wheel_pos, p, xp=jnp))
 
 

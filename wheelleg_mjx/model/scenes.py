@@ -14,6 +14,7 @@ MuJoCo it is baked into the model; for MJX, :func:`step_pose` computes the step'
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -389,3 +390,55 @@ def batch_step_yaw(
     batched = mx.replace(geom_pos=geom_pos, geom_quat=geom_quat)
     in_axes = jax.tree_util.tree_map(lambda _: None, mx).replace(geom_pos=0, geom_quat=0)
     return batched, in_axes
+
+
+# ----------------------------------------------------------------------------- crossing an obstacle
+
+
+@functools.lru_cache(maxsize=32)
+def _heap_far_x(spec: BeamsSpec, p: RobotParams) -> float:
+    """x (m) of the beam heap's furthest corner, read from the compiled scene's beam geoms."""
+    m = mujoco.MjModel.from_xml_string(scene_xml(spec, p))
+    far = -math.inf
+    for i in range(m.ngeom):
+        if not m.geom(i).name.startswith("beam"):
+            continue
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, m.geom_quat[i])
+        corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
+        world = m.geom_pos[i] + (corners * m.geom_size[i]) @ rot.reshape(3, 3).T
+        far = max(far, float(world[:, 0].max()))
+    return far
+
+
+def wheels_past_obstacle(spec: Any, wheel_pos: Any, p: RobotParams, xp=np) -> Any:
+    """``[4]`` bool: each wheel centre is beyond the scene's obstacle. wheel_pos ``[4, 3]`` (m).
+
+    The one definition, per scene kind, of "beyond the obstacle" that a crossing needs for
+    every wheel (paper IV-C and V):
+
+    - ``training``, ``step``: on the step (:func:`wheels_on_step`, the trainer's own rule);
+    - ``cylinder``: in plan view, further beyond the trunk's axis than its radius plus a wheel
+      radius, so the wheel no longer touches it;
+    - ``beams``: further along x than the heap's furthest corner plus a wheel radius.
+
+    A crossing also has to happen within the trial's time limit, without leaving the 0.5 m
+    corridor or tipping over: :func:`wheelleg_mjx.env.trial_outcome` applies those rules.
+    ``flat`` has no obstacle (ValueError).
+    """
+    if isinstance(spec, TrainingSpec):
+        return training_wheels_on_step(spec, spec.yaw, wheel_pos, p, xp=xp)
+    if isinstance(spec, StepSpec):
+        yaw = -spec.yaw if spec.mirror else spec.yaw
+        return wheels_on_step(wheel_pos, yaw, spec.height, spec.distance, p, xp=xp)
+    if isinstance(spec, CylinderSpec):
+        r = spec.height / 2
+        a = math.radians(-spec.angle if spec.mirror else spec.angle)
+        x0 = p.wheelbase / 2 + spec.distance + r  # the axis crosses the centreline here
+        beyond = (wheel_pos[:, 0] - x0) * math.cos(a) + wheel_pos[:, 1] * math.sin(a)
+        return beyond > r + p.wheel_radius
+    if isinstance(spec, BeamsSpec):
+        return wheel_pos[:, 0] > _heap_far_x(spec, p) + p.wheel_radius
+    if isinstance(spec, FlatSpec):
+        raise ValueError("flat ground has no obstacle to cross")
+    raise TypeError(f"not a scene spec: {spec!r}")

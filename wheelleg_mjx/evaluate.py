@@ -1,0 +1,508 @@
+"""Evaluate a policy on the paper's obstacles: success, distance, time, eq. (4) reward, actions.
+
+Paper section V: the greedy policy learned on the training track is tried, without learning,
+on the training track at any step yaw, on a cylinder lying at 10°, 20° and 30°, and on a heap
+of three beams. A *case* is one trial of one policy on one scene; it succeeds when every wheel
+is beyond the obstacle (:func:`wheelleg_mjx.model.scenes.wheels_past_obstacle`) within the time
+limit, without leaving the 0.5 m corridor or tipping over (:func:`wheelleg_mjx.env.trial_outcome`).
+
+    python -m wheelleg_mjx.evaluate --policy rule --scene training --yaw 0
+    python -m wheelleg_mjx.evaluate --run runs/a --suite paper --json
+    python -m wheelleg_mjx.evaluate --policy regular --scene cylinder --angle 20 --mirror
+
+A single robot runs in C MuJoCo on the CPU (:class:`wheelleg_mjx.serial.SerialRobot`, the
+trainer's own jitted control step), one case after another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import pathlib
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from wheelleg_mjx import controller as ctl
+from wheelleg_mjx import env as E
+from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides, max_trial_time_error
+from wheelleg_mjx.model import scenes
+from wheelleg_mjx.policy import POLICY_FILENAME, Policy, load_policy
+from wheelleg_mjx.serial import SerialRobot, StepInfo
+
+SCENES = ("training", "cylinder", "beams", "step")  # the scenes with an obstacle to cross
+BASELINES = ("regular", "random", "rule")
+PAPER_YAWS = (0.0, 7.5, 15.0)  # deg: the training track's step, over its training range
+PAPER_ANGLES = (10.0, 20.0, 30.0)  # deg: the cylinder's approach angles (paper V)
+N_ACTIONS = len(ctl.ACTION_NAMES)
+
+# A policy is called at every 300 ms decision with what the last one measured (None at the
+# first) and the robot; it returns the physical action id to hold for the next decision.
+Controller = Callable[[StepInfo | None, SerialRobot], int]
+
+
+class UsageError(Exception):
+    """Bad input: reported as one line, exit code 2."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """One trial to run: a scene of :func:`scenes.load_scene` with its options, and a seed."""
+
+    scene: str
+    options: tuple[tuple[str, Any], ...] = ()  # sorted (name, value) pairs of the scene's spec
+    seed: int = 0  # the random policy's stream
+
+    @classmethod
+    def of(cls, scene: str, seed: int = 0, **options: Any) -> Case:
+        case = cls(scene, tuple(sorted(options.items())), seed)
+        case.spec()  # validate now: ValueError with what is allowed
+        return case
+
+    def spec(self, track: scenes.TrainingSpec | None = None) -> Any:
+        """The scene's spec; the training track takes its other fields from ``track``."""
+        if self.scene not in SCENES:
+            raise ValueError(f"unknown scene {self.scene!r}; choose one of {', '.join(SCENES)}")
+        options = dict(self.options)
+        if self.scene == "training" and track is not None:
+            options = {**dataclasses.asdict(track), **options}
+        return scenes.make_spec(self.scene, **options)
+
+    @property
+    def label(self) -> str:
+        """e.g. ``cylinder angle=20 mirror``."""
+        words = [self.scene]
+        for name, value in self.options:
+            if name == "mirror":
+                words += ["mirror"] if value else []
+            else:
+                words.append(f"{name}={value:g}" if isinstance(value, float) else f"{name}={value}")
+        return " ".join(words)
+
+    @property
+    def obstacle(self) -> str:
+        """The obstacle, mirror side aside (one line per obstacle in Fig. 6)."""
+        return " ".join(w for w in self.label.split() if w != "mirror")
+
+
+def paper_suite(seed: int = 0) -> list[Case]:
+    """The paper's obstacles (V, Fig. 6) on both mirror sides: the training track at
+    :data:`PAPER_YAWS`, the cylinder at :data:`PAPER_ANGLES`, the beam heap."""
+    cases = []
+    for mirror in (False, True):
+        cases += [Case.of("training", seed, yaw=y, mirror=mirror) for y in PAPER_YAWS]
+        cases += [Case.of("cylinder", seed, angle=a, mirror=mirror) for a in PAPER_ANGLES]
+        cases.append(Case.of("beams", seed, mirror=mirror))
+    return cases
+
+
+# ----------------------------------------------------------------------------- policies
+
+
+def regular(info: StepInfo | None, robot: SerialRobot) -> int:
+    """Always the paper's action 1, the regular mode (code id 0)."""
+    return ctl.ADVANCE
+
+
+class RandomPolicy:
+    """Uniform over the seven actions at every decision, from its own seeded stream."""
+
+    def __init__(self, seed: int):
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, info: StepInfo | None, robot: SerialRobot) -> int:
+        return int(self.rng.integers(N_ACTIONS))
+
+
+class Greedy:
+    """A learned policy as the trainer's greedy evaluation runs it: action 1 until the robot
+    has reached the start speed (IV-C), then eq. (3) on the filtered eq. (1) forces."""
+
+    def __init__(self, policy: Policy, start_speed: float):
+        self.policy, self.start_speed = policy, start_speed
+        self.learning = False
+
+    def __call__(self, info: StepInfo | None, robot: SerialRobot) -> int:
+        if info is None:
+            self.learning = False
+            return ctl.ADVANCE
+        self.learning = self.learning or float(robot.d.qvel[0]) >= self.start_speed
+        return self.policy.act(info.fx, info.beta) if self.learning else ctl.ADVANCE
+
+
+def baseline(name: str) -> Callable[[int], Controller]:
+    """A factory ``seed -> controller`` of the named baseline (regular, random, rule)."""
+    from wheelleg_mjx.experiments import ForceRule
+
+    factories: dict[str, Callable[[int], Controller]] = {
+        "regular": lambda seed: regular,
+        "random": RandomPolicy,
+        "rule": lambda seed: ForceRule(),
+    }
+    if name not in factories:
+        raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(factories)}")
+    return factories[name]
+
+
+# ----------------------------------------------------------------------------- trained runs
+
+
+def run_config(run: pathlib.Path) -> E.EnvConfig:
+    """The environment a run of ``train`` or ``reproduce`` trained in (its config.json)."""
+    from wheelleg_mjx import train as T
+
+    file = run / T.CONFIG_FILE
+    if not file.is_file():
+        raise UsageError(f"--run {run}: no {T.CONFIG_FILE} there")
+    try:
+        return T.TrainConfig.from_json(json.loads(file.read_text())).env
+    except (ValueError, KeyError, TypeError) as e:
+        raise UsageError(f"--run {run}: unreadable {T.CONFIG_FILE} ({e})") from None
+
+
+def checkpoint_steps(run: pathlib.Path) -> list[int]:
+    """The rounds at which ``run`` saved a checkpoint, oldest first."""
+    from wheelleg_mjx import train as T
+
+    folder = run / T.CHECKPOINT_DIR
+    if not folder.is_dir():
+        return []
+    return sorted(int(p.name) for p in folder.iterdir() if p.is_dir() and p.name.isdigit())
+
+
+def checkpoint_policies(
+    run: pathlib.Path, config: E.EnvConfig, step: int
+) -> tuple[list[Policy], list[int]]:
+    """The greedy policies of checkpoint ``step`` and their trial counts.
+
+    One policy for a ``train`` run; one per run for a ``reproduce`` folder, whose checkpoints
+    stack the runs along a leading axis.
+    """
+    import orbax.checkpoint as ocp
+
+    from wheelleg_mjx import nrbf
+    from wheelleg_mjx import train as T
+
+    try:
+        mngr = ocp.CheckpointManager((run / T.CHECKPOINT_DIR).resolve())
+        saved = mngr.restore(step, args=ocp.args.StandardRestore())
+    except Exception as e:  # orbax raises many kinds on a damaged folder
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise UsageError(f"--run {run}: cannot read checkpoint {step} ({first[:160]})") from None
+    weights = np.asarray(saved["weights"], np.float64)
+    trials = np.asarray(saved["trials_done"]).reshape(-1)
+    if weights.ndim == 2:
+        weights = weights[None]
+    lp = config.learner
+    grid = nrbf.make_grid(lp.force_scale)
+    centres, widths = np.asarray(grid.centres), np.asarray(grid.widths)
+    try:
+        policies = [Policy(w, centres, widths, lp.force_scale, lp.nu) for w in weights]
+    except ValueError as e:
+        raise UsageError(f"--run {run}: checkpoint {step}: {e}") from None
+    return policies, [int(t) for t in trials]
+
+
+def initial_policy(config: E.EnvConfig) -> Policy:
+    """The greedy policy of a run before its first trial (``learner.initial_q``)."""
+    from wheelleg_mjx import nrbf
+
+    lp = config.learner
+    grid = nrbf.make_grid(lp.force_scale)
+    w = np.asarray(E.initial_weights(config, grid.centres.shape[0]))
+    return Policy(w, np.asarray(grid.centres), np.asarray(grid.widths), lp.force_scale, lp.nu)
+
+
+def run_policy(run: pathlib.Path) -> Policy:
+    """A run's learned policy: its policy.npz, else its latest checkpoint (first run of a
+    ``reproduce`` folder)."""
+    if (run / POLICY_FILENAME).is_file():
+        try:
+            return load_policy(run)
+        except ValueError as e:
+            raise UsageError(f"--run {run}: {e}") from None
+    steps = checkpoint_steps(run)
+    if not steps:
+        raise UsageError(f"--run {run}: neither {POLICY_FILENAME} nor a checkpoint there")
+    return checkpoint_policies(run, run_config(run), steps[-1])[0][0]
+
+
+# ----------------------------------------------------------------------------- one trial
+
+
+class _Arrays(NamedTuple):
+    """The fields of a C MjData that :func:`wheelleg_mjx.env.trial_outcome` reads."""
+
+    qpos: Any
+    qvel: Any
+    act: Any
+    xpos: Any
+
+
+class Evaluator:
+    """Runs cases in C MuJoCo; compiles each scene's robot and trial rules once."""
+
+    def __init__(self, config: E.EnvConfig | None = None):
+        self.config = config or E.EnvConfig()
+        self._robots: dict[Any, tuple[E.Env, SerialRobot, Any]] = {}
+
+    def robot(self, case: Case) -> tuple[E.Env, SerialRobot, Any]:
+        """The environment of ``case``'s scene, its C-MuJoCo robot and its jitted trial rules."""
+        spec = case.spec(self.config.track)
+        if spec not in self._robots:
+            env = E.make_env(self.config, scene=spec)
+            outcome = jax.jit(lambda state, env=env: E.trial_outcome(env, state))
+            self._robots[spec] = (env, SerialRobot(env.mj_model, self.config), outcome)
+        return self._robots[spec]
+
+    def run(
+        self,
+        controller: Controller,
+        case: Case,
+        on_step: Callable[[SerialRobot], None] | None = None,
+        on_decision: Callable[[SerialRobot, int], None] | None = None,
+    ) -> dict[str, Any]:
+        """One trial of ``controller`` on ``case``: the JSON object of :func:`evaluate`.
+
+        ``on_step(robot)`` runs after every physics step, ``on_decision(robot, action)``
+        before every decision (for the renderer).
+        """
+        env, robot, outcome_of = self.robot(case)
+        cfg, lp = self.config, self.config.learner
+        robot.reset()
+        x0 = float(robot.d.qpos[0])
+        counts = np.zeros(N_ACTIONS, int)
+        rewards: list[float] = []
+        info, t, outcome = None, 0.0, E.RUNNING
+        start = time.perf_counter()
+        for _ in range(cfg.decisions_per_trial):
+            action = int(controller(info, robot))
+            if on_decision is not None:
+                on_decision(robot, action)
+            counts[action] += 1
+            info = robot.decide(action, on_step=on_step)
+            rewards.append(info.reward)
+            t += lp.decision_period
+            d = robot.d
+            state = E.EnvState(
+                data=_Arrays(d.qpos, d.qvel, d.act, d.xpos),
+                carry=None,
+                yaw=jnp.float32(0.0),  # unused: the scene's spec holds the obstacle's pose
+                time=jnp.float32(t),
+                learning=jnp.asarray(True),
+                outcome=jnp.int32(E.RUNNING),
+            )
+            outcome = int(outcome_of(state))
+            if outcome != E.RUNNING:
+                break
+        outcome = E.TIMEOUT if outcome == E.RUNNING else outcome
+        return {
+            "case": case.label,
+            "scene": case.scene,
+            "options": dict(case.options),
+            "seed": case.seed,
+            "success": outcome == E.SUCCESS,
+            "outcome": E.OUTCOME_NAMES[outcome],
+            "distance_m": float(robot.d.qpos[0]) - x0,
+            "time_s": round(t, 6),
+            "mean_reward": float(np.mean(rewards)),
+            "actions": counts.tolist(),
+            "wall_s": time.perf_counter() - start,
+        }
+
+
+def evaluate(
+    factory: Callable[[int], Controller],
+    cases: Sequence[Case],
+    config: E.EnvConfig | None = None,
+    evaluator: Evaluator | None = None,
+    log: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run a fresh controller ``factory(case.seed)`` on every case, one after another.
+
+    Each result: ``case``, ``scene``, ``options``, ``seed``, ``success`` (every wheel beyond
+    the obstacle in time, within the corridor, upright), ``outcome`` (success, lateral,
+    tipped, timeout, blowup), ``distance_m`` (chassis x gained), ``time_s`` (simulated time
+    until the trial ended), ``mean_reward`` (eq. (4), m²/s², over all its decisions),
+    ``actions`` ``[7]`` (decisions per physical action, paper's actions 1..7), ``wall_s``.
+    """
+    evaluator = evaluator or Evaluator(config)
+    results = []
+    for case in cases:
+        r = evaluator.run(factory(case.seed), case)
+        results.append(r)
+        if log is not None:
+            log(f"  {case.label}: {r['outcome']} after {r['time_s']:.1f} s ({r['wall_s']:.0f} s)")
+    return results
+
+
+def table(results: Sequence[dict[str, Any]], policy: str) -> str:
+    """The results as a fixed-width text table, one row per case, and the success count."""
+    head = ("case", "success", "outcome", "distance", "time", "reward", "actions 1..7")
+    rows = [
+        (
+            r["case"],
+            "yes" if r["success"] else "no",
+            r["outcome"],
+            f"{r['distance_m']:.2f} m",
+            f"{r['time_s']:.1f} s",
+            f"{r['mean_reward']:.4f}",
+            " ".join(str(c) for c in r["actions"]),
+        )
+        for r in results
+    ]
+    widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
+    fmt = lambda row: "  ".join(  # noqa: E731
+        f"{x:<{w}}" if i in (0, 2, 6) else f"{x:>{w}}"
+        for i, (x, w) in enumerate(zip(row, widths, strict=True))
+    )
+    wins = sum(r["success"] for r in results)
+    lines = [f"policy: {policy}", *(fmt(row).rstrip() for row in (head, *rows))]
+    lines.append(f"{wins}/{len(results)} cases crossed (mean reward in m²/s², eq. (4))")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- the CLI
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"not a finite number: {text!r}")
+    return v
+
+
+def add_policy_flags(p: argparse.ArgumentParser) -> None:
+    """``--run DIR`` or ``--policy regular|random|rule`` (one of them)."""
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument(
+        "--run",
+        type=pathlib.Path,
+        metavar="DIR",
+        help="a trained run: its policy.npz, else its latest checkpoint; the run's config "
+        "(robot, controller) is used",
+    )
+    g.add_argument(
+        "--policy",
+        choices=BASELINES,
+        help="a baseline: regular (always action 1), random (uniform over the seven), rule "
+        "(the hand-written eq. (1) rule of wheelleg_mjx.experiments)",
+    )
+
+
+def add_scene_flags(p: argparse.ArgumentParser, suite: bool = True) -> None:
+    """``--scene`` and its options (``--yaw``, ``--angle``, ``--height``, ``--mirror``)."""
+    if suite:
+        p.add_argument(
+            "--suite",
+            choices=("paper",),
+            help="paper: the training track at yaws "
+            f"{', '.join(f'{y:g}' for y in PAPER_YAWS)}°, the cylinder at "
+            f"{', '.join(f'{a:g}' for a in PAPER_ANGLES)}° and the beam heap, both mirror sides",
+        )
+    p.add_argument("--scene", choices=SCENES, help="one scene (with the options below)")
+    p.add_argument("--yaw", type=_finite, help="step yaw in degrees (training, step)")
+    p.add_argument("--angle", type=_finite, help="approach angle in degrees (cylinder)")
+    p.add_argument("--height", type=_finite, help="obstacle height in metres")
+    p.add_argument("--mirror", action="store_true", help="the scene's mirror image")
+
+
+def cases_from_flags(args: argparse.Namespace, seeds: int = 1) -> list[Case]:
+    """The cases the scene flags name, once per seed; UsageError on a bad combination."""
+    options = {k: v for k in ("yaw", "angle", "height") if (v := getattr(args, k)) is not None}
+    if args.mirror:
+        options["mirror"] = True
+    suite = getattr(args, "suite", None)
+    if suite is not None:
+        if args.scene is not None or options:
+            raise UsageError("--suite takes no --scene, --yaw, --angle, --height or --mirror")
+        return [c for s in range(seeds) for c in paper_suite(seed=s)]
+    if args.scene is None:
+        raise UsageError("give --scene (training, cylinder, beams, step) or --suite paper")
+    try:
+        return [Case.of(args.scene, s, **options) for s in range(seeds)]
+    except ValueError as e:
+        raise UsageError(str(e).replace("scene ", "--scene ", 1)) from None
+
+
+def controller_from_flags(
+    args: argparse.Namespace,
+) -> tuple[Callable[[int], Controller], E.EnvConfig, str]:
+    """The controller factory, the environment config and a name, from the policy flags."""
+    if args.run is not None:
+        config = run_config(args.run)
+        policy = run_policy(args.run)
+        start = config.learner.start_speed
+        return (lambda seed: Greedy(policy, start)), config, f"learned ({args.run})"
+    return baseline(args.policy), E.EnvConfig(), args.policy
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = Parser(
+        prog="python -m wheelleg_mjx.evaluate",
+        description="Evaluate a policy on the paper's obstacles in C MuJoCo (one robot on "
+        "the CPU): success, distance gained, time, mean eq. (4) reward, actions used.",
+    )
+    add_policy_flags(p)
+    add_scene_flags(p)
+    p.add_argument(
+        "--seeds", type=int, default=1, help="trials per case, seeds 0..N-1 (random policy)"
+    )
+    p.add_argument(
+        "--max-trial-time",
+        type=float,
+        default=None,
+        help="seconds before a trial ends as a time-out (default: the learner's, 60 s)",
+    )
+    p.add_argument("--json", action="store_true", help="one JSON object per case, no table")
+    add_set_flag(p)
+    return p
+
+
+def config_with_flags(config: E.EnvConfig, args: argparse.Namespace) -> E.EnvConfig:
+    """``config`` with ``--set`` and ``--max-trial-time`` applied; UsageError on a bad value."""
+    try:
+        config = apply_overrides(config, args.set)
+        if args.max_trial_time is not None:
+            if (problem := max_trial_time_error(args.max_trial_time)) is not None:
+                raise UsageError(problem)
+            lp = dataclasses.replace(config.learner, max_trial_time=args.max_trial_time)
+            config = dataclasses.replace(config, learner=lp)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    return config
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = _parser()
+    args = p.parse_args(argv)
+    try:
+        if args.seeds <= 0:
+            raise UsageError(f"--seeds must be a positive integer, got {args.seeds}")
+        cases = cases_from_flags(args, args.seeds)
+        factory, config, name = controller_from_flags(args)
+        config = config_with_flags(config, args)
+    except UsageError as e:
+        p.error(str(e))
+    log = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
+    results = evaluate(factory, cases, config, log=log)
+    if args.json:
+        for r in results:
+            print(json.dumps({"policy": name, **r}))
+    else:
+        print(table(results, name))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
