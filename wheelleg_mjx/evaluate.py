@@ -17,7 +17,9 @@ trainer's own jitted control step), one case after another.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import functools
 import json
 import math
 import pathlib
@@ -26,16 +28,25 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+# mujoco.mjx prints notes about its optional backends on stdout; keep stdout for --json.
+with contextlib.redirect_stdout(sys.stderr):
+    from mujoco import mjx  # noqa: F401
 
-from wheelleg_mjx import controller as ctl
-from wheelleg_mjx import env as E
-from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides, max_trial_time_error
-from wheelleg_mjx.model import scenes
-from wheelleg_mjx.policy import POLICY_FILENAME, Policy, load_policy
-from wheelleg_mjx.serial import SerialRobot, StepInfo
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from wheelleg_mjx import controller as ctl  # noqa: E402
+from wheelleg_mjx import env as E  # noqa: E402
+from wheelleg_mjx.cli import (  # noqa: E402
+    Parser,
+    add_set_flag,
+    apply_overrides,
+    max_trial_time_error,
+)
+from wheelleg_mjx.model import scenes  # noqa: E402
+from wheelleg_mjx.policy import POLICY_FILENAME, Policy, load_policy  # noqa: E402
+from wheelleg_mjx.serial import SerialRobot, StepInfo  # noqa: E402
 
 SCENES = ("training", "cylinder", "beams", "step")  # the scenes with an obstacle to cross
 BASELINES = ("regular", "random", "rule")
@@ -246,21 +257,26 @@ class _Arrays(NamedTuple):
     xpos: Any
 
 
+@functools.lru_cache(maxsize=16)
+def scene_robot(config: E.EnvConfig, spec: Any) -> tuple[E.Env, SerialRobot, Any]:
+    """The environment of scene ``spec``, its C-MuJoCo robot and its jitted trial rules.
+
+    Cached: each (config, scene) is compiled once per process; the robot is reset per trial.
+    """
+    env = E.make_env(config, scene=spec)
+    outcome = jax.jit(lambda state: E.trial_outcome(env, state))
+    return env, SerialRobot(env.mj_model, config), outcome
+
+
 class Evaluator:
-    """Runs cases in C MuJoCo; compiles each scene's robot and trial rules once."""
+    """Runs cases in C MuJoCo, one after another, with one environment config."""
 
     def __init__(self, config: E.EnvConfig | None = None):
         self.config = config or E.EnvConfig()
-        self._robots: dict[Any, tuple[E.Env, SerialRobot, Any]] = {}
 
     def robot(self, case: Case) -> tuple[E.Env, SerialRobot, Any]:
-        """The environment of ``case``'s scene, its C-MuJoCo robot and its jitted trial rules."""
-        spec = case.spec(self.config.track)
-        if spec not in self._robots:
-            env = E.make_env(self.config, scene=spec)
-            outcome = jax.jit(lambda state, env=env: E.trial_outcome(env, state))
-            self._robots[spec] = (env, SerialRobot(env.mj_model, self.config), outcome)
-        return self._robots[spec]
+        """:func:`scene_robot` of ``case``'s scene."""
+        return scene_robot(self.config, case.spec(self.config.track))
 
     def run(
         self,

@@ -1,0 +1,250 @@
+"""Evaluation in C MuJoCo: the crossing rule per scene, known crossings and failures, the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from wheelleg_mjx import env as E
+from wheelleg_mjx import evaluate as ev
+from wheelleg_mjx import nrbf
+from wheelleg_mjx import train as T
+from wheelleg_mjx.model import scenes
+from wheelleg_mjx.params import RobotParams
+from wheelleg_mjx.policy import save_policy
+
+RP = RobotParams()
+FIELDS = {
+    "policy",
+    "case",
+    "scene",
+    "options",
+    "seed",
+    "success",
+    "outcome",
+    "distance_m",
+    "time_s",
+    "mean_reward",
+    "actions",
+    "wall_s",
+}
+
+
+def _wheels(x_front: float, x_rear: float, y: float = 0.0, z: float = RP.wheel_radius):
+    """[4, 3] wheel centres FL, FR, RL, RR of a square robot at the given axle positions."""
+    h = RP.track / 2
+    return np.array(
+        [[x_front, y + h, z], [x_front, y - h, z], [x_rear, y + h, z], [x_rear, y - h, z]]
+    )
+
+
+# ----------------------------------------------------------------------------- the crossing rule
+
+
+def test_cylinder_is_crossed_once_every_wheel_clears_it():
+    """Hand geometry: a 0.15 m trunk at 0° lies across x = front axle + 1 m + r; a wheel on
+    the ground is clear of it once its centre is r + R beyond the axis."""
+    spec = scenes.CylinderSpec(angle=0.0)
+    axis = RP.wheelbase / 2 + spec.distance + spec.height / 2
+    clear = axis + spec.height / 2 + RP.wheel_radius
+    past = scenes.wheels_past_obstacle(spec, _wheels(clear + 0.01, clear + 0.01), RP)
+    assert past.all()
+    touching = scenes.wheels_past_obstacle(spec, _wheels(clear + 0.6, clear - 0.01), RP)
+    np.testing.assert_array_equal(touching, [True, True, False, False])
+
+
+def test_cylinder_rule_follows_the_angle_and_the_mirror():
+    """At 30° the trunk's far side runs further ahead on the left (y > 0) than on the right;
+    mirrored, the other way round."""
+    x = RP.wheelbase / 2 + 1.0 + 0.075 + 0.15 + 0.05  # just clear on the centreline at 0°
+    w = _wheels(x, x - 10.0)  # rear wheels far behind: look at the front pair
+    left, right = 0, 1
+    at30 = scenes.wheels_past_obstacle(scenes.CylinderSpec(angle=30), w, RP)
+    mirrored = scenes.wheels_past_obstacle(scenes.CylinderSpec(angle=30, mirror=True), w, RP)
+    # (x - x0)·cos a + y·sin a with y = ±0.18: the left wheel is ahead of the trunk at +30°
+    assert at30[left] and not at30[right]
+    assert mirrored[right] and not mirrored[left]
+
+
+def test_beam_heap_is_crossed_beyond_its_furthest_corner():
+    """The far corner of the top beam (0.075 m, 1.2 m long, yawed 25°, centred 0.06 m past the
+    first) lies at x0 + 0.06 + 0.6·sin 25° + 0.0375·cos 25° from the heap's start."""
+    spec = scenes.BeamsSpec()
+    s = spec.height
+    x0 = RP.wheelbase / 2 + spec.distance + s / 2
+    far = x0 + 0.8 * s + 0.6 * math.sin(math.radians(25)) + s / 2 * math.cos(math.radians(25))
+    limit = far + RP.wheel_radius
+    assert scenes.wheels_past_obstacle(spec, _wheels(limit + 0.5, limit + 0.01), RP).all()
+    past = scenes.wheels_past_obstacle(spec, _wheels(limit + 0.5, limit - 0.01), RP)
+    np.testing.assert_array_equal(past, [True, True, False, False])
+
+
+def test_step_rule_is_the_trainers():
+    """On the training track the rule is the trainer's own wheels-on-the-step test."""
+    spec = scenes.TrainingSpec(yaw=10.0, mirror=True)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        w = rng.uniform([2.5, -0.6, 0.0], [5.0, 0.6, 0.4], size=(4, 3))
+        np.testing.assert_array_equal(
+            scenes.wheels_past_obstacle(spec, w, RP),
+            scenes.training_wheels_on_step(spec, 10.0, w, RP),
+        )
+    with pytest.raises(ValueError, match="no obstacle"):
+        scenes.wheels_past_obstacle(scenes.FlatSpec(), w, RP)
+
+
+def test_paper_suite_has_five_obstacles_on_both_sides():
+    cases = ev.paper_suite()
+    assert {c.obstacle for c in cases} >= {
+        "cylinder angle=10",
+        "cylinder angle=20",
+        "cylinder angle=30",
+        "beams",
+    }
+    assert sum(c.scene == "training" for c in cases) == 2 * len(ev.PAPER_YAWS)
+    assert sum(dict(c.options).get("mirror", False) for c in cases) == len(cases) // 2
+
+
+# ----------------------------------------------------------------------------- trials in C MuJoCo
+
+
+def _config(seconds: float) -> E.EnvConfig:
+    c = E.EnvConfig()
+    return dataclasses.replace(c, learner=dataclasses.replace(c.learner, max_trial_time=seconds))
+
+
+@pytest.fixture(scope="module")
+def evaluator() -> ev.Evaluator:
+    """One evaluator, 25 s trials: each scene's robot is compiled once for the module."""
+    return ev.Evaluator(_config(25.0))
+
+
+def test_rule_crosses_the_training_track_at_yaw_0(evaluator):
+    """The hand rule gets all four wheels onto the step at yaw 0 in about 20 s (README)."""
+    (r,) = ev.evaluate(ev.baseline("rule"), [ev.Case.of("training", yaw=0.0)], evaluator=evaluator)
+    assert r["success"] and r["outcome"] == "success"
+    assert 15.0 < r["time_s"] < 25.0
+    assert r["distance_m"] > 3.0  # past the step's near face, 3.29 m from the start
+    assert sum(r["actions"]) == round(r["time_s"] / 0.3)
+    assert r["actions"][0] < sum(r["actions"])  # it used crossing actions
+
+
+def test_action_1_alone_fails_the_training_track_and_the_cylinder():
+    """Always action 1 never gets all four wheels over (18 s on the track, where the README's
+    40 s run has no wheel up before 38 s; 12 s at the cylinder, reached after about 3 s)."""
+    track, cylinder = ev.Case.of("training", yaw=0.0), ev.Case.of("cylinder", angle=10.0)
+    regular = ev.baseline("regular")
+    (r_track,) = ev.evaluate(regular, [track], evaluator=ev.Evaluator(_config(18.0)))
+    (r_cyl,) = ev.evaluate(regular, [cylinder], evaluator=ev.Evaluator(_config(12.0)))
+    for r in (r_track, r_cyl):
+        assert not r["success"]
+        assert r["actions"][1:] == [0] * 6
+    assert r_track["distance_m"] < 3.3  # never past the step's near face
+    cylinder_axis = RP.wheelbase / 2 + 1.0 + 0.075
+    assert r_cyl["distance_m"] < cylinder_axis + 0.075 + RP.wheel_radius  # rear axle not over
+
+
+@pytest.fixture(scope="module")
+def tiny_runs(tmp_path_factory) -> dict[str, pathlib.Path]:
+    """Two tiny "trained" runs: one with a policy.npz, one with two orbax checkpoints only."""
+    root = tmp_path_factory.mktemp("runs")
+    cfg = T.TrainConfig()
+    lp = cfg.env.learner
+    grid = nrbf.make_grid(lp.force_scale)
+    n = grid.centres.shape[0]
+    w = np.random.default_rng(1).normal(size=(n, 7)).astype(np.float32)
+    npz = root / "npz"
+    npz.mkdir()
+    (npz / T.CONFIG_FILE).write_text(json.dumps(cfg.to_json()))
+    save_policy(npz, w, grid.centres, grid.widths, lp.force_scale, lp.nu)
+    ckpt = root / "ckpt"
+    ckpt.mkdir()
+    (ckpt / T.CONFIG_FILE).write_text(json.dumps(cfg.to_json()))
+    opt = nrbf.make_optimizer(lp)
+    mngr = T._checkpointer(ckpt)
+    for step in (1, 2):
+        weights = jnp.asarray(w * step)
+        ts = T.TrainState(
+            weights, opt.init(weights), jnp.int32(4 * step), jax.random.PRNGKey(0), jnp.int32(step)
+        )
+        T.save_checkpoint(mngr, ts)
+    return {"npz": npz, "ckpt": ckpt}
+
+
+def test_checkpoint_policy_is_the_saved_weights(tiny_runs):
+    run = tiny_runs["ckpt"]
+    assert ev.checkpoint_steps(run) == [1, 2]
+    (p,), trials = ev.checkpoint_policies(run, ev.run_config(run), 2)
+    assert trials == [8]
+    npz = ev.run_policy(tiny_runs["npz"])
+    np.testing.assert_allclose(p.weights, 2 * npz.weights, rtol=1e-6)
+    np.testing.assert_allclose(ev.run_policy(run).weights, p.weights)
+
+
+def test_cli_json_has_every_field_for_a_run_and_the_baselines(tiny_runs, capsys):
+    """A tiny run (policy.npz, then checkpoints only) and the baselines on two scenes."""
+    policies = [
+        ["--run", str(tiny_runs["npz"])],
+        ["--run", str(tiny_runs["ckpt"])],
+        ["--policy", "regular"],
+        ["--policy", "random"],
+        ["--policy", "rule"],
+    ]
+    rows = []
+    for policy in policies:
+        for scene in (["--scene", "cylinder", "--angle", "20"], ["--scene", "beams", "--mirror"]):
+            code = ev.main([*policy, *scene, "--max-trial-time", "0.9", "--json"])
+            assert code == 0
+            lines = capsys.readouterr().out.strip().splitlines()
+            assert len(lines) == 1
+            rows.append(json.loads(lines[0]))
+    for r in rows:
+        assert set(r) == FIELDS
+        assert r["outcome"] in E.OUTCOME_NAMES[1:]
+        assert len(r["actions"]) == 7 and sum(r["actions"]) == 3
+        assert r["time_s"] == pytest.approx(0.9)
+        assert math.isfinite(r["distance_m"]) and math.isfinite(r["mean_reward"])
+    assert rows[3]["options"] == {"mirror": True}
+    assert rows[4]["actions"] == [3, 0, 0, 0, 0, 0, 0]  # regular: action 1 only
+
+
+def test_cli_table(capsys):
+    assert ev.main(["--policy", "regular", "--scene", "step", "--max-trial-time", "0.3"]) == 0
+    out = capsys.readouterr().out
+    assert "step" in out and "0/1 cases crossed" in out
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--policy", "rule", "--scene", "flat"],
+        ["--policy", "rule", "--scene", "moon"],
+        ["--policy", "rule", "--scene", "beams", "--yaw", "5"],
+        ["--policy", "rule", "--scene", "cylinder", "--angle", "95"],
+        ["--policy", "rule", "--scene", "training", "--yaw", "-3"],
+        ["--policy", "rule", "--scene", "step", "--height", "nan"],
+        ["--policy", "rule", "--suite", "paper", "--mirror"],
+        ["--policy", "rule", "--suite", "all"],
+        ["--policy", "rule"],
+        ["--scene", "beams"],
+        ["--policy", "greedy", "--scene", "beams"],
+        ["--run", "/nonexistent/run", "--scene", "beams"],
+        ["--policy", "rule", "--scene", "beams", "--seeds", "0"],
+        ["--policy", "rule", "--scene", "beams", "--max-trial-time", "0"],
+        ["--policy", "rule", "--scene", "beams", "--set", "robot.no_such=1"],
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        ev.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("python -m wheelleg_mjx.evaluate: error:")
