@@ -91,11 +91,9 @@ class Case:
         """e.g. ``cylinder angle=20 mirror``."""
         words = [self.scene]
         for name, value in self.options:
-            if name == "mirror":
-                words += ["mirror"] if value else []
-            else:
+            if name != "mirror":
                 words.append(f"{name}={value:g}" if isinstance(value, float) else f"{name}={value}")
-        return " ".join(words)
+        return " ".join(words + (["mirror"] if dict(self.options).get("mirror") else []))
 
     @property
     def obstacle(self) -> str:
@@ -359,6 +357,165 @@ def evaluate(
     return results
 
 
+# ----------------------------------------------------------------------------- many trials in MJX
+
+
+class _Tally(NamedTuple):
+    """Per robot, what a batched evaluation adds up while its trial runs."""
+
+    counts: jax.Array  # [B, 7] decisions per physical action
+    reward: jax.Array  # [B] sum of the decisions' eq. (4) rewards
+    decisions: jax.Array  # [B] decisions taken
+    x: jax.Array  # [B] chassis x after the last decision (m)
+    ended_at: jax.Array  # [B] trial time at the end (s)
+
+
+def _program_key(case: Case, config: E.EnvConfig) -> Any:
+    """Cases with equal keys share one MJX program: a training track of one mirror side
+    (the step's yaw is traced), or one scene of another kind."""
+    spec = case.spec(config.track)
+    return dataclasses.replace(spec, yaw=0.0) if case.scene == "training" else spec
+
+
+KINDS = (*BASELINES, "learned")  # the policies of the batched path, by id
+
+
+@functools.lru_cache(maxsize=16)
+def _mjx_trials(config: E.EnvConfig, key_spec: Any):
+    """A jitted batch of trials, one scene program for every policy kind:
+    ``(kinds [B], yaws [B], keys [B, 2], weights [B, N, 7], centres, widths) -> (tally,
+    outcomes [B])``, vmapping :func:`wheelleg_mjx.env.reset` and
+    :func:`wheelleg_mjx.env.decide` over the robots; ``kinds`` index :data:`KINDS`."""
+    from wheelleg_mjx import nrbf
+    from wheelleg_mjx.experiments import NO_REAR, force_rule
+
+    if isinstance(key_spec, scenes.TrainingSpec):
+        env = E.make_env(dataclasses.replace(config, track=key_spec))
+    else:
+        env = E.make_env(config, scene=key_spec)
+    lp, n = config.learner, config.decisions_per_trial
+    pivot = env.ix.pivot_q
+    regular_id, random_id, rule_id, _ = range(len(KINDS))
+
+    def act(k, kinds, keys, states, rear, weights, grid):
+        """Every robot's action under its own policy kind (all computed, one selected)."""
+        fx, beta = states.carry.fx, states.data.qpos[:, pivot]
+
+        def one(kind, key, f, bt, learning, r, w):
+            rand = jax.random.randint(jax.random.fold_in(key, k), (), 0, N_ACTIONS)
+            # ForceRule: action 1 at the first decision, then force_rule with its memory
+            rule, new_r = force_rule(f, bt, r, xp=jnp)
+            rule = jnp.where(k == 0, ctl.ADVANCE, rule)
+            new_r = jnp.where(k == 0, NO_REAR, new_r)
+            _, greedy, _, _ = nrbf.select_actions(
+                lp, grid, w, f[None], bt[None], learning[None], key, jnp.float32(0.0)
+            )
+            a = jnp.select(
+                [kind == regular_id, kind == random_id, kind == rule_id],
+                [ctl.ADVANCE, rand, rule],
+                greedy[0],
+            )
+            return a.astype(jnp.int32), jnp.where(kind == rule_id, new_r, r)
+
+        return jax.vmap(one)(kinds, keys, fx, beta, states.learning, rear, weights)
+
+    def trials(kinds, yaws, keys, weights, centres, widths):
+        grid = nrbf.Grid(centres, widths)
+        states = jax.vmap(E.reset, in_axes=(None, 0))(env, yaws)
+        b = yaws.shape[0]
+        tally = _Tally(
+            counts=jnp.zeros((b, N_ACTIONS), jnp.int32),
+            reward=jnp.zeros(b, jnp.float32),
+            decisions=jnp.zeros(b, jnp.int32),
+            x=states.data.qpos[:, 0],
+            ended_at=jnp.full(b, lp.max_trial_time, jnp.float32),
+        )
+
+        def decision(carry, k):
+            states, rear, tally = carry
+            a, rear = act(k, kinds, keys, states, rear, weights, grid)
+            active = states.outcome == E.RUNNING
+            new, dec = jax.vmap(E.decide, in_axes=(None, 0, 0))(env, states, a)
+            ended = active & (new.outcome != E.RUNNING)
+            tally = _Tally(
+                counts=tally.counts + (active[:, None] & (a[:, None] == jnp.arange(N_ACTIONS))),
+                reward=tally.reward + jnp.where(active, dec.reward, 0.0),
+                decisions=tally.decisions + active,
+                x=jnp.where(active, new.data.qpos[:, 0], tally.x),
+                ended_at=jnp.where(ended, new.time, tally.ended_at),
+            )
+            return (new, rear, tally), None
+
+        rear0 = jnp.full(b, NO_REAR, jnp.int32)
+        (states, _, tally), _ = jax.lax.scan(decision, (states, rear0, tally), jnp.arange(n))
+        return tally, states.outcome
+
+    return env, jax.jit(trials)
+
+
+def evaluate_mjx(
+    kinds: Sequence[str],
+    cases: Sequence[Case],
+    config: E.EnvConfig | None = None,
+    policies: Sequence[Policy | None] | None = None,
+    log: Callable[[str], None] | None = None,
+) -> list[dict[str, Any]]:
+    """:func:`evaluate` for many robots at once in MJX (on the GPU where JAX finds one).
+
+    Robot i runs policy ``kinds[i]`` (a baseline, regular, random or rule, or ``learned``
+    with the greedy ``policies[i]``; learned policies of one grid) on ``cases[i]``. All the
+    robots of one training-track side share one program, each with its own step yaw and
+    policy; every other scene is a program of its own. The random baseline draws from JAX
+    keys, not the C path's NumPy stream. The result fields are :func:`evaluate`'s.
+    """
+    config = config or E.EnvConfig()
+    policies = list(policies) if policies is not None else [None] * len(cases)
+    if not (len(kinds) == len(cases) == len(policies)):
+        raise ValueError("one policy kind (and one policy or None) per case")
+    for kind, policy in zip(kinds, policies, strict=True):
+        if kind not in KINDS or (kind == "learned") != (policy is not None):
+            raise ValueError(f"kind {kind!r}: one of {', '.join(KINDS)}; a policy with learned")
+    groups: dict[Any, list[int]] = {}
+    for i, case in enumerate(cases):
+        groups.setdefault(_program_key(case, config), []).append(i)
+    ref = next((p for p in policies if p is not None), None) or initial_policy(config)
+    centres, widths = jnp.asarray(ref.centres, jnp.float32), jnp.asarray(ref.widths, jnp.float32)
+    zero = np.zeros(ref.weights.shape)
+    results: list[dict[str, Any] | None] = [None] * len(cases)
+    for key_spec, idx in groups.items():
+        env, trials = _mjx_trials(config, key_spec)
+        kind_ids = jnp.asarray([KINDS.index(kinds[i]) for i in idx], jnp.int32)
+        yaws = jnp.asarray([dict(cases[i].options).get("yaw", 0.0) for i in idx], jnp.float32)
+        keys = jnp.stack([jax.random.PRNGKey(cases[i].seed) for i in idx])
+        w = [zero if policies[i] is None else policies[i].weights for i in idx]
+        weights = jnp.asarray(np.stack(w), jnp.float32)
+        x0 = float(env.home_qpos[0])
+        start = time.perf_counter()
+        out = trials(kind_ids, yaws, keys, weights, centres, widths)
+        tally, outcomes = jax.block_until_ready(out)
+        wall = time.perf_counter() - start
+        tally, outcomes = jax.tree.map(np.asarray, tally), np.asarray(outcomes)
+        for j, i in enumerate(idx):
+            o = int(outcomes[j]) if outcomes[j] != E.RUNNING else E.TIMEOUT
+            case = cases[i]
+            results[i] = {
+                "case": case.label,
+                "scene": case.scene,
+                "options": dict(case.options),
+                "seed": case.seed,
+                "success": o == E.SUCCESS,
+                "outcome": E.OUTCOME_NAMES[o],
+                "distance_m": float(tally.x[j]) - x0,
+                "time_s": round(float(tally.ended_at[j]), 6),
+                "mean_reward": float(tally.reward[j]) / max(int(tally.decisions[j]), 1),
+                "actions": [int(c) for c in tally.counts[j]],
+                "wall_s": wall / len(idx),
+            }
+        if log is not None:
+            log(f"  {len(idx)} robots on {cases[idx[0]].obstacle}: {wall:.1f} s (with compile)")
+    return results  # type: ignore[return-value]
+
+
 def table(results: Sequence[dict[str, Any]], policy: str) -> str:
     """The results as a fixed-width text table, one row per case, and the success count."""
     head = ("case", "success", "outcome", "distance", "time", "reward", "actions 1..7")
@@ -481,6 +638,13 @@ def _parser() -> argparse.ArgumentParser:
         help="seconds before a trial ends as a time-out (default: the learner's, 60 s)",
     )
     p.add_argument("--json", action="store_true", help="one JSON object per case, no table")
+    p.add_argument(
+        "--backend",
+        choices=("mujoco", "mjx"),
+        default="mujoco",
+        help="mujoco: one robot after another in C MuJoCo on the CPU (default); mjx: all the "
+        "cases at once in MJX, on the GPU where JAX finds one",
+    )
     add_set_flag(p)
     return p
 
@@ -511,7 +675,12 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as e:
         p.error(str(e))
     log = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
-    results = evaluate(factory, cases, config, log=log)
+    if args.backend == "mjx":
+        policies = [None if args.run is None else run_policy(args.run)] * len(cases)
+        kinds = [args.policy or "learned"] * len(cases)
+        results = evaluate_mjx(kinds, cases, config, policies, log=log)
+    else:
+        results = evaluate(factory, cases, config, log=log)
     if args.json:
         for r in results:
             print(json.dumps({"policy": name, **r}))
