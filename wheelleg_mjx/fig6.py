@@ -66,44 +66,55 @@ def collect(
     cases: Sequence[ev.Case],
     max_trial_time: float | None = None,
     log: Callable[[str], None] = print,
+    backend: str = "mujoco",
 ) -> list[dict[str, Any]]:
     """Evaluate every checkpoint of every run on ``cases``: one point per (run, checkpoint).
 
     Each point: ``run`` (folder, with ``#i`` for the i-th run of a reproduce folder),
     ``trials`` (the learning trials behind the policy) and ``obstacles`` (:func:`summarise`).
+    ``backend`` ``mjx`` evaluates all the checkpoints of a run at once
+    (:func:`wheelleg_mjx.evaluate.evaluate_mjx`), ``mujoco`` one trial after another.
     """
     import dataclasses
 
-    from wheelleg_mjx.env import EnvConfig
-
     points = []
     for run in runs:
-        config: EnvConfig = ev.run_config(run)
+        config = ev.run_config(run)
         if max_trial_time is not None:
             lp = dataclasses.replace(config.learner, max_trial_time=max_trial_time)
             config = dataclasses.replace(config, learner=lp)
-        evaluator = ev.Evaluator(config)
         steps = ev.checkpoint_steps(run)
         if not steps:
             raise ev.UsageError(f"--run {run}: no checkpoint there")
-        stages = []
-        for step in steps:
-            policies, trials = ev.checkpoint_policies(run, config, step)
-            stages.append((policies, trials))
+        stages = [ev.checkpoint_policies(run, config, step) for step in steps]
         n = len(stages[0][0])
         stages.insert(0, ([ev.initial_policy(config)] * n, [0] * n))
-        start = config.learner.start_speed
-        for policies, trials in stages:
-            for i, (policy, t) in enumerate(zip(policies, trials, strict=True)):
-                name = str(run) if n == 1 else f"{run}#{i}"
+        jobs = [  # (name, trials, policy)
+            (str(run) if n == 1 else f"{run}#{i}", t, policy)
+            for policies, trials in stages
+            for i, (policy, t) in enumerate(zip(policies, trials, strict=True))
+        ]
+        if backend == "mjx":
+            log(f"{run}: {len(jobs)} greedy policies × {len(cases)} cases in MJX")
+            every = [c for _ in jobs for c in cases]
+            policies = [p for _, _, p in jobs for _ in cases]
+            flat = ev.evaluate_mjx(["learned"] * len(every), every, config, policies, log=log)
+            chunks = [flat[k * len(cases) : (k + 1) * len(cases)] for k in range(len(jobs))]
+        else:
+            evaluator, start = ev.Evaluator(config), config.learner.start_speed
+            chunks = []
+            for name, t, policy in jobs:
                 log(f"{name}: greedy policy after {t} trials")
-                results = ev.evaluate(
-                    lambda seed, p=policy, s=start: ev.Greedy(p, s),
-                    cases,
-                    evaluator=evaluator,
-                    log=log,
+                chunks.append(
+                    ev.evaluate(
+                        lambda seed, p=policy, s=start: ev.Greedy(p, s),
+                        cases,
+                        evaluator=evaluator,
+                        log=log,
+                    )
                 )
-                points.append({"run": name, "trials": t, "obstacles": summarise(results)})
+        for (name, t, _), results in zip(jobs, chunks, strict=True):
+            points.append({"run": name, "trials": t, "obstacles": summarise(results)})
     return points
 
 
@@ -177,6 +188,13 @@ def _parser() -> argparse.ArgumentParser:
         help=f"folder for {DATA_FILE} and {PLOT_FILE} (default: beside the run)",
     )
     p.add_argument(
+        "--backend",
+        choices=("mujoco", "mjx"),
+        default="mujoco",
+        help="mujoco: C MuJoCo, one trial after another (default); mjx: every checkpoint of "
+        "a run at once in MJX, on the GPU where JAX finds one",
+    )
+    p.add_argument(
         "--replot",
         action="store_true",
         help=f"redraw {PLOT_FILE} from the folder's {DATA_FILE} without evaluating",
@@ -206,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
                 if not ev.checkpoint_steps(run):
                     raise ev.UsageError(f"--run {run}: no checkpoint there")
             log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
-            points = collect(args.run, ev.paper_suite(), args.max_trial_time, log)
+            points = collect(args.run, ev.paper_suite(), args.max_trial_time, log, args.backend)
             folder.mkdir(parents=True, exist_ok=True)
             data = {"runs": [str(r) for r in args.run], "points": points}
             (folder / DATA_FILE).write_text(json.dumps(data, indent=1))
