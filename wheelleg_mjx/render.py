@@ -152,10 +152,12 @@ def filmstrip(images: Sequence[np.ndarray], columns: int | None = None) -> np.nd
 
 
 def write_png(path: pathlib.Path, image: np.ndarray) -> None:
+    """A palette PNG (the renders have few colours: a third of the RGB file's size)."""
     from PIL import Image
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(image).save(path, optimize=True)
+    img = Image.fromarray(image).quantize(colors=255, method=Image.Quantize.MEDIANCUT)
+    img.save(path, optimize=True)
 
 
 def write_video(path: pathlib.Path, images: Sequence[np.ndarray], fps: float) -> None:
