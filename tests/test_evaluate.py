@@ -175,7 +175,19 @@ def tiny_runs(tmp_path_factory) -> dict[str, pathlib.Path]:
             weights, opt.init(weights), jnp.int32(4 * step), jax.random.PRNGKey(0), jnp.int32(step)
         )
         T.save_checkpoint(mngr, ts)
-    return {"npz": npz, "ckpt": ckpt}
+    repro = root / "repro"  # a reproduce folder: its config in results.json, runs stacked
+    repro.mkdir()
+    (repro / "results.json").write_text(json.dumps({"config": cfg.to_json(), "rounds": []}))
+    stacked = jnp.stack([jnp.asarray(w), jnp.asarray(-w)])
+    ts = T.TrainState(
+        stacked,
+        jax.vmap(opt.init)(stacked),
+        jnp.asarray([4, 4], jnp.int32),
+        jnp.stack([jax.random.PRNGKey(0)] * 2),
+        jnp.asarray([1, 1], jnp.int32),
+    )
+    T.save_checkpoint(T._checkpointer(repro), ts, step=1)
+    return {"npz": npz, "ckpt": ckpt, "repro": repro}
 
 
 def test_checkpoint_policy_is_the_saved_weights(tiny_runs):
@@ -186,6 +198,11 @@ def test_checkpoint_policy_is_the_saved_weights(tiny_runs):
     npz = ev.run_policy(tiny_runs["npz"])
     np.testing.assert_allclose(p.weights, 2 * npz.weights, rtol=1e-6)
     np.testing.assert_allclose(ev.run_policy(run).weights, p.weights)
+    repro = tiny_runs["repro"]
+    (a, b), trials = ev.checkpoint_policies(repro, ev.run_config(repro), 1)
+    assert trials == [4, 4]
+    np.testing.assert_allclose(b.weights, -a.weights)
+    np.testing.assert_allclose(a.weights, npz.weights, rtol=1e-6)
 
 
 def test_cli_json_has_every_field_for_a_run_and_the_baselines(tiny_runs, capsys):

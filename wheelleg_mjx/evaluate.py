@@ -164,16 +164,22 @@ def baseline(name: str) -> Callable[[int], Controller]:
 
 
 def run_config(run: pathlib.Path) -> E.EnvConfig:
-    """The environment a run of ``train`` or ``reproduce`` trained in (its config.json)."""
+    """The environment a run trained in: a ``train`` run's config.json, or the ``config``
+    of a ``reproduce`` folder's results.json."""
+    from wheelleg_mjx import reproduce as R
     from wheelleg_mjx import train as T
 
-    file = run / T.CONFIG_FILE
-    if not file.is_file():
-        raise UsageError(f"--run {run}: no {T.CONFIG_FILE} there")
-    try:
-        return T.TrainConfig.from_json(json.loads(file.read_text())).env
-    except (ValueError, KeyError, TypeError) as e:
-        raise UsageError(f"--run {run}: unreadable {T.CONFIG_FILE} ({e})") from None
+    for name, read in (
+        (T.CONFIG_FILE, lambda d: d),
+        (R.RESULTS_FILE, lambda d: d["config"]),
+    ):
+        file = run / name
+        if file.is_file():
+            try:
+                return T.TrainConfig.from_json(read(json.loads(file.read_text()))).env
+            except (ValueError, KeyError, TypeError) as e:
+                raise UsageError(f"--run {run}: unreadable {name} ({e})") from None
+    raise UsageError(f"--run {run}: no {T.CONFIG_FILE} (train) or {R.RESULTS_FILE} (reproduce)")
 
 
 def checkpoint_steps(run: pathlib.Path) -> list[int]:
