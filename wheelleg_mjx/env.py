@@ -38,6 +38,7 @@ MJX_INTEGRATORS = ("Euler", "implicitfast")  # MJCF spellings; what both MJX and
 BATCH_UPDATES = ("mean", "sequential")  # LearnerParams.batch_update
 CONES = ("pyramidal", "elliptic")  # RobotParams.cone, MJCF spellings
 INITIAL_Q = ("zero", "flat")  # LearnerParams.initial_q
+OBSTACLE_CONTACT_DISTANCE = 1e-3  # m: a wheel this close to an obstacle touches it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,6 +155,7 @@ class Env:
     mx: Any = dataclasses.field(repr=False, hash=False, compare=False)
     ix: ctl.RobotIndex = dataclasses.field(hash=False, compare=False)
     step_geom: int = 0
+    obstacle_geoms: tuple[int, ...] = ()
     home_qpos: np.ndarray = dataclasses.field(repr=False, hash=False, compare=False, default=None)
     home_act: np.ndarray = dataclasses.field(repr=False, hash=False, compare=False, default=None)
     # Another scene's spec (cylinder, beams, step, or a training track with its yaw baked in),
@@ -177,6 +179,7 @@ def make_env(config: EnvConfig | None = None, scene: Any = None) -> Env:
         mx=mjx.put_model(m),
         ix=ctl.RobotIndex.from_model(m),
         step_geom=int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, scenes.STEP_GEOM)),
+        obstacle_geoms=scenes.obstacle_geoms(m),
         home_qpos=np.array(key.qpos),
         home_act=np.array(key.act),
         scene=scene,
@@ -271,6 +274,16 @@ def _wheels_on_step(env: Env, yaw: jax.Array, wheel_pos: jax.Array) -> jax.Array
     if env.scene is not None:
         return jnp.all(scenes.wheels_past_obstacle(env.scene, wheel_pos, p, xp=jnp))
     return jnp.all(scenes.training_wheels_on_step(t, yaw, wheel_pos, p, xp=jnp))
+
+
+def touching_obstacle(env: Env, data: mjx.Data) -> jax.Array:
+    """[] bool: a wheel touches an obstacle (block, step, ...; a contact closer than 1 mm).
+
+    "Away from the obstacles" is its negation: where the paper gives the regular mode priority.
+    """
+    c = data._impl.contact
+    obstacle = jnp.any(jnp.isin(c.geom, jnp.asarray(env.obstacle_geoms, jnp.int32)), axis=-1)
+    return jnp.any(obstacle & (c.dist < OBSTACLE_CONTACT_DISTANCE))
 
 
 def trial_outcome(env: Env, state: EnvState) -> jax.Array:

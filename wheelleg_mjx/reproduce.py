@@ -9,9 +9,11 @@ computation as ``python -m wheelleg_mjx.train --temperature t --seed seed`` with
 other flags (tested). Every temperature gets the same seeds, so temperatures compare paired.
 
 After the training rounds (and every ``--eval-every`` rounds), every run's greedy policy (t = 0,
-no learning) runs on the training track with the step turned to B evenly spaced yaws in
-[0, yaw_max], as in the paper's claim that the learned policy "reach[es] the top of the last
-obstacle for any approach angle".
+no learning) runs on the training track and on its mirror image, with the step turned to B
+evenly spaced yaws in [0, yaw_max], as in the paper's claim that the learned policy "reach[es]
+the top of the last obstacle for any approach angle". It also reports the share of action 1
+among the greedy decisions taken away from the obstacles (the paper's priority to the regular
+mode, III-A).
 
     python -m wheelleg_mjx.reproduce --seeds 8 --num-envs 512 --out runs/repro
     python -m wheelleg_mjx.reproduce --seeds 4 --temperatures 0.01,0.003,0.001
@@ -41,6 +43,7 @@ from wheelleg_mjx import env as E
 from wheelleg_mjx import train as T
 
 RESULTS_FILE = "results.json"
+CURVE_FILE = "learning_curve.png"
 YAW_BINS = 3  # the greedy evaluation's yaws are reported in this many equal bins
 
 
@@ -50,6 +53,12 @@ class Run:
 
     temperature: float
     seed: int
+
+
+def mirrored(config: T.TrainConfig) -> T.TrainConfig:
+    """The same run on the mirrored training track (block before the left wheels)."""
+    track = dataclasses.replace(config.env.track, mirror=not config.env.track.mirror)
+    return dataclasses.replace(config, env=dataclasses.replace(config.env, track=track))
 
 
 def make_runs(temperatures: list[float], first_seed: int, seeds: int) -> list[Run]:
@@ -159,24 +168,52 @@ def reproduce(
     def save() -> None:
         (out / RESULTS_FILE).write_text(json.dumps(results, indent=1))
 
-    def greedy(ts: T.TrainState) -> dict[str, Any]:
-        t = time.perf_counter()
+    mirror_trainer = T.make_trainer(mirrored(config))
+
+    def greedy_side(compiled_side, ts: T.TrainState) -> dict[str, Any]:
         yaws = T.evaluation_yaws(config.env.yaw_max, config.num_envs)
         # evaluate=True: the step at B evenly spaced yaws; t = 0 and no learning: greedy
-        _, m = compiled(ts, greedy_t, False, True)
+        _, m = compiled_side(ts, greedy_t, False, True)
         first = jax.tree.map(lambda x: np.asarray(x[:, 0]), m)  # the call's first round
         summary = greedy_summary(first.final_outcomes, yaws, config.env.yaw_max)
         summary["mean_progress_m_per_run"] = [float(x) for x in first.progress_sum / len(yaws)]
         summary["mean_reward_per_run"] = [
             float(r) / max(int(u), 1) for r, u in zip(first.reward_sum, first.updates, strict=True)
         ]
+        summary["regular_share_away_from_obstacles_per_run"] = [
+            T.regular_share(c) for c in first.free_action_counts
+        ]
+        return summary
+
+    def greedy(ts: T.TrainState) -> dict[str, Any]:
+        t = time.perf_counter()
+        summary = greedy_side(compiled, ts)
+        summary["mirrored"] = greedy_side(compiled_run_rounds(mirror_trainer, ts), ts)
+        summary["success_rate_both_sides_per_run"] = [
+            (a + b) / 2
+            for a, b in zip(
+                summary["success_rate_per_run"],
+                summary["mirrored"]["success_rate_per_run"],
+                strict=True,
+            )
+        ]
         summary["trials_done_per_run"] = [int(x) for x in ts.trials_done]
         summary["seconds"] = time.perf_counter() - t
         return summary
 
     def report(g: dict[str, Any], indent: str = "  ") -> None:
-        for temp, rates in _by_temperature(runs, g["success_rate_per_run"]).items():
-            log(f"{indent}t = {temp:g}: greedy success {_mean_sd(rates)} over {len(rates)} seeds")
+        for key, label in (
+            ("success_rate_per_run", "greedy success"),
+            ("success_rate_both_sides_per_run", "both mirror sides"),
+        ):
+            for temp, rates in _by_temperature(runs, g[key]).items():
+                log(f"{indent}t = {temp:g}: {label} {_mean_sd(rates)} over {len(rates)} seeds")
+        shares = [
+            x if x is not None else float("nan")
+            for x in g["regular_share_away_from_obstacles_per_run"]
+        ]
+        for temp, vals in _by_temperature(runs, shares).items():
+            log(f"{indent}t = {temp:g}: action 1 away from the obstacles {_mean_sd(vals)}")
 
     with _progress_over(len(runs)):
         t0 = time.perf_counter()
@@ -226,7 +263,84 @@ def reproduce(
         for temp, rates in _by_temperature(runs, b["success_rate_per_run"]).items():
             log(f"  yaw {lo:4.1f}–{hi:4.1f}°, t = {temp:g}: {_mean_sd(rates)}")
     log(f"results in {out / RESULTS_FILE}")
+    if plot_learning_curve(results, out / CURVE_FILE):
+        log(f"learning curve in {out / CURVE_FILE}")
+    else:
+        log("no learning curve: matplotlib is missing (pip install -e '.[plot]')")
     return results
+
+
+def learning_curve(results: dict[str, Any]) -> dict[float, dict[str, np.ndarray]]:
+    """Training success against trials, per temperature: mean and spread over the seeds.
+
+    Returns {t: {"trials": [K], "mean": [K], "sd": [K], "runs": [R, K]}} for K rounds, where
+    "trials" counts the trials completed by the end of each round (mean over runs) and the
+    success is the share of that round's trials that reached the top of the step.
+    """
+    runs = [Run(**r) for r in results["runs"]]
+    rates = np.array([[r["success_rate"] for r in rnd["per_run"]] for rnd in results["rounds"]])
+    done = np.array([[r["trials_done"] for r in rnd["per_run"]] for rnd in results["rounds"]])
+    curves: dict[float, dict[str, np.ndarray]] = {}
+    for t in dict.fromkeys(r.temperature for r in runs):
+        cols = [i for i, r in enumerate(runs) if r.temperature == t]
+        y = rates[:, cols].T  # [R, K]
+        curves[t] = {
+            "trials": done[:, cols].mean(axis=1),
+            "mean": y.mean(axis=0),
+            "sd": y.std(axis=0),
+            "runs": y,
+        }
+    return curves
+
+
+def plot_learning_curve(results: dict[str, Any], path: pathlib.Path) -> bool:
+    """Draw :func:`learning_curve` (and the final greedy success on both mirror sides) as a
+    PNG. False, drawing nothing, when matplotlib is not installed."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    curves = learning_curve(results)
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=120)
+    greedy = results.get("greedy")
+    runs = [Run(**r) for r in results["runs"]]
+    for t, c in curves.items():
+        (line,) = ax.plot(c["trials"], c["mean"], marker="o", label=f"training, t = {t:g}")
+        ax.fill_between(
+            c["trials"], c["mean"] - c["sd"], c["mean"] + c["sd"], alpha=0.2, color=line.get_color()
+        )
+        if greedy is not None:
+            both = [
+                v
+                for r, v in zip(runs, greedy["success_rate_both_sides_per_run"], strict=True)
+                if r.temperature == t
+            ]
+            ax.errorbar(
+                c["trials"][-1],
+                np.mean(both),
+                yerr=np.std(both),
+                marker="*",
+                markersize=12,
+                color=line.get_color(),
+                linestyle="none",
+                label=f"greedy, both sides, t = {t:g}",
+            )
+    n = len(next(iter(curves.values()))["runs"])
+    ax.set(
+        xlabel="trials",
+        ylabel="success rate",
+        ylim=(-0.02, 1.02),
+        title=f"Learning on the training track ({n} seeds, mean ± s.d.)",
+    )
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return True
 
 
 def parse_temperatures(text: str) -> list[float]:

@@ -114,6 +114,8 @@ class RoundMetrics(NamedTuple):
     reward_sum: jax.Array  # sum of eq. (4) rewards over learning decisions
     updates: jax.Array  # learning decisions (transitions that updated the weights)
     action_counts: jax.Array  # [7] physical actions taken in learning decisions
+    free_action_counts: jax.Array  # [7] the same, where no wheel touched an obstacle
+    switches: jax.Array  # learning decisions whose action differs from the robot's previous one
     progress_sum: jax.Array  # sum over robots of the furthest x reached (m)
     alpha: jax.Array  # α at the end of the round
     final_outcomes: jax.Array  # [B] int32, how each robot's trial ended (env.OUTCOME_NAMES)
@@ -220,13 +222,14 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
         key, k_act = jax.random.split(ts.key)
 
         def decision(carry, k):
-            w, opt_state, trials_done, states, best_x, m = carry
+            w, opt_state, trials_done, states, best_x, m, prev_a = carry
             beta = states.data.qpos[:, pivot_q]
             k_dec = jax.random.fold_in(k_act, k)
             a_sym, a_phys, s, q = nrbf.select_actions(
                 lp, grid, w, states.carry.fx, beta, states.learning, k_dec, temperature
             )
             active = states.outcome == E.RUNNING
+            free = ~jax.vmap(E.touching_obstacle, in_axes=(None, 0))(env, states.data)
             new_states, dec = jax.vmap(E.decide, in_axes=(None, 0, 0))(env, states, a_phys)
             valid = active & states.learning & (new_states.outcome != E.BLOWUP)
             new_w, new_opt = nrbf.q_learning_step(
@@ -258,12 +261,16 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
                 updates=m.updates + jnp.sum(valid),
                 action_counts=m.action_counts
                 + jnp.sum(valid[:, None] & (a_phys[:, None] == jnp.arange(7)), 0),
+                free_action_counts=m.free_action_counts
+                + jnp.sum((valid & free)[:, None] & (a_phys[:, None] == jnp.arange(7)), 0),
+                switches=m.switches + jnp.sum(valid & (a_phys != prev_a)),
             )
             best_x = jnp.where(active & jnp.isfinite(x), jnp.maximum(best_x, x), best_x)
             new_states = _park(env, new_states, home)
             running = jnp.sum(new_states.outcome == E.RUNNING)
             jax.debug.callback(PROGRESS, k + 1, n, running)
-            return (w, opt_state, trials_done, new_states, best_x, m), None
+            prev_a = jnp.where(new_states.outcome == E.RUNNING, a_phys, -1)
+            return (w, opt_state, trials_done, new_states, best_x, m, prev_a), None
 
         n = env.config.decisions_per_trial
         m0 = RoundMetrics(
@@ -272,13 +279,16 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
             reward_sum=jnp.zeros((), jnp.float32),
             updates=jnp.zeros((), jnp.int32),
             action_counts=jnp.zeros(7, jnp.int32),
+            free_action_counts=jnp.zeros(7, jnp.int32),
+            switches=jnp.zeros((), jnp.int32),
             progress_sum=jnp.zeros((), jnp.float32),
             alpha=jnp.zeros((), jnp.float32),
             final_outcomes=jnp.zeros(b, jnp.int32),
         )
         best_x = jnp.zeros(b, jnp.float32)
-        carry = (ts.weights, ts.opt_state, ts.trials_done, states, best_x, m0)
-        (w, opt_state, trials_done, states, best_x, m), _ = jax.lax.scan(
+        prev_a = jnp.full(b, -1, jnp.int32)
+        carry = (ts.weights, ts.opt_state, ts.trials_done, states, best_x, m0, prev_a)
+        (w, opt_state, trials_done, states, best_x, m, _), _ = jax.lax.scan(
             decision, carry, jnp.arange(n)
         )
         timeouts = jnp.sum(states.outcome == E.RUNNING).astype(jnp.int32)
@@ -376,6 +386,16 @@ def restore_checkpoint(out: pathlib.Path, template: TrainState) -> TrainState:
     return ts
 
 
+def regular_share(free_action_counts: Any) -> float | None:
+    """Share of action 1 (code id 0) among the decisions taken away from the obstacles.
+
+    The paper gives the regular mode priority wherever nothing blocks the robot (III-A).
+    None when no such decision was taken.
+    """
+    c = np.asarray(free_action_counts)
+    return float(c[0]) / float(c.sum()) if c.sum() > 0 else None
+
+
 def _metrics_row(kind: str, ts: TrainState, m: RoundMetrics, seconds: float, steps: int):
     m = jax.tree.map(np.asarray, m)
     trials = int(m.trials)
@@ -392,6 +412,9 @@ def _metrics_row(kind: str, ts: TrainState, m: RoundMetrics, seconds: float, ste
         "updates": int(m.updates),
         "alpha": float(m.alpha),
         "action_usage": [int(c) for c in m.action_counts],
+        "action_usage_away_from_obstacles": [int(c) for c in m.free_action_counts],
+        "regular_share_away_from_obstacles": regular_share(m.free_action_counts),
+        "mean_action_run": int(m.updates) / max(int(m.switches), 1),
         "mean_progress_m": float(m.progress_sum) / trials,
         "seconds": seconds,
         "physics_steps": steps,

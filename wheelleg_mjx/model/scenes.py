@@ -27,6 +27,7 @@ from wheelleg_mjx.params import RobotParams, _p
 MAX_HEIGHT = 0.3  # m, twice the wheel diameter: taller is absurd for this robot
 MAX_DISTANCE = 20.0  # m
 STEP_GEOM = "step"
+FLOOR_GEOM = "floor"
 OBSTACLE_RGBA = "0.75 0.55 0.35 1"
 
 
@@ -330,7 +331,7 @@ def scene_xml(spec: Any, p: RobotParams | None = None) -> str:
   </asset>
   <worldbody>
     <light pos="0 -2 4" dir="0 0.4 -1" directional="true"/>
-    <geom name="floor" type="plane" size="0 0 0.05" material="grid"
+    <geom name="{FLOOR_GEOM}" type="plane" size="0 0 0.05" material="grid"
           contype="{robot.FLOOR_CONTYPE}" conaffinity="0"/>
     {_obstacles_xml(spec, p)}
     {robot.robot_body_xml(p)}
@@ -339,6 +340,13 @@ def scene_xml(spec: Any, p: RobotParams | None = None) -> str:
   {robot.home_keyframe_xml(p)}
 </mujoco>
 """
+
+
+def obstacle_geoms(m: mujoco.MjModel) -> tuple[int, ...]:
+    """Ids of the obstacle geoms of a compiled scene: the world body's geoms but the floor."""
+    return tuple(
+        i for i in range(m.ngeom) if m.geom_bodyid[i] == 0 and m.geom(i).name != FLOOR_GEOM
+    )
 
 
 def make_spec(name: str, **options: Any) -> Any:
