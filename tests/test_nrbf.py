@@ -472,3 +472,49 @@ def test_boltzmann_small_temperature_is_greedy() -> None:
     samples = nrbf.boltzmann_action(jax.random.key(1), jnp.tile(q, (1000, 1)), 1e-5)
     assert np.all(np.asarray(samples) == 1)
     np.testing.assert_allclose(nrbf.boltzmann_probs(q, 1e-5), np.eye(7)[1], atol=1e-6)
+
+
+# --- persistent exploration (an option beyond the paper) ---------------------------------------
+
+
+def _persisted(p: LearnerParams, draws, betas, temperature: float, learning=None):
+    """Run nrbf.persist over a sequence of one robot's draws; the physical actions executed."""
+    prev, hold, out = jnp.asarray([-1]), jnp.asarray([0]), []
+    learning = [True] * len(draws) if learning is None else learning
+    for a, b, ok in zip(draws, betas, learning, strict=True):
+        a_sym = jnp.asarray([a])
+        a_phys = symmetry.physical_action(a_sym, jnp.asarray([b]), xp=jnp)
+        a_sym, a_phys, hold = nrbf.persist(
+            p, a_sym, a_phys, jnp.asarray([b]), prev, hold, jnp.asarray([ok]), temperature
+        )
+        # the symmetric id always names the executed action in the frame β sets
+        assert int(symmetry.physical_action(a_sym, jnp.asarray([b]), xp=jnp)[0]) == int(a_phys[0])
+        prev = a_phys
+        out.append(int(a_phys[0]))
+    return out
+
+
+def test_persist_holds_each_draw_for_explore_hold_decisions():
+    draws = [3, 5, 6, 1, 2, 0, 4, 4]
+    betas = [0.1, 0.1, -0.1, -0.1, 0.2, 0.2, 0.2, 0.2]  # β changes sign while a draw is held
+    held = _persisted(LearnerParams(explore_hold=3), draws, betas, 0.01)
+    # draws 0, 3 and 6 are kept, the others ignored; draw 3 (id 1 at β < 0) is physical id 2,
+    # and stays 2 after β turns positive
+    assert held == [3, 3, 3, 2, 2, 2, 4, 4]
+    # the paper (explore_hold = 1) and greedy evaluation (t = 0) keep every draw
+    phys = [int(symmetry.physical_action(a, b)) for a, b in zip(draws, betas, strict=True)]
+    assert _persisted(LearnerParams(), draws, betas, 0.01) == phys
+    assert _persisted(LearnerParams(explore_hold=3), draws, betas, 0.0) == phys
+
+
+def test_persist_starts_holding_at_the_first_learning_decision():
+    draws, betas = [0, 0, 5, 2, 2, 2], [0.0] * 6
+    learning = [False, False, True, True, True, True]
+    assert _persisted(LearnerParams(explore_hold=2), draws, betas, 0.01, learning) == [
+        0,
+        0,
+        5,
+        5,
+        2,
+        2,
+    ]

@@ -84,6 +84,11 @@ class EnvConfig:
                 f"learner.batch_update must be one of {', '.join(BATCH_UPDATES)}, "
                 f"got {lp.batch_update!r}"
             )
+        if not (isinstance(lp.explore_hold, int) and lp.explore_hold >= 1):
+            raise ValueError(
+                f"learner.explore_hold must be a whole number of decisions >= 1, "
+                f"got {lp.explore_hold!r}"
+            )
         if not lp.max_trial_time >= lp.decision_period:
             raise ValueError("max trial time must be at least one decision period")
         # The ranges eq. (5) states, and a decision period of whole physics steps.

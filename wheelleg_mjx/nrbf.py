@@ -215,6 +215,34 @@ def select_actions(
     return a_sym, symmetry.physical_action(a_sym, beta, xp=jnp), s, q
 
 
+def persist(
+    p: LearnerParams,
+    a_sym: jax.Array,
+    a_phys: jax.Array,
+    beta: jax.Array,
+    prev_a: jax.Array,
+    hold_left: jax.Array,
+    learning: jax.Array,
+    temperature: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Persistent exploration, an option beyond the paper (``p.explore_hold`` > 1).
+
+    a_sym, a_phys ``[B]`` this decision's draw (:func:`select_actions`), beta ``[B]``, prev_a
+    ``[B]`` the physical action of the previous decision (−1: none), hold_left ``[B]`` int
+    (decisions the previous draw is still to be held), learning ``[B]`` bool, temperature
+    (> 0: training). While training, a drawn action is kept for ``p.explore_hold`` decisions:
+    the robot repeats ``prev_a`` while ``hold_left`` > 0, and its symmetric-frame id follows β
+    (the mirror map of :func:`symmetry.physical_action` is its own inverse). Returns (a_sym,
+    a_phys, hold_left). With ``explore_hold`` = 1 or at t = 0 it returns the draw unchanged.
+    """
+    keep = (p.explore_hold > 1) & (temperature > 0) & learning & (prev_a >= 0) & (hold_left > 0)
+    a_phys = jnp.where(keep, prev_a, a_phys).astype(jnp.int32)
+    a_sym = jnp.where(keep, symmetry.physical_action(prev_a, beta, xp=jnp), a_sym)
+    hold_left = jnp.where(keep, hold_left - 1, p.explore_hold - 1)
+    hold_left = jnp.where(learning, hold_left, 0).astype(jnp.int32)
+    return a_sym.astype(jnp.int32), a_phys, hold_left
+
+
 def q_learning_step(
     p: LearnerParams,
     grid: Grid,

@@ -414,6 +414,16 @@ class LearnerParams:
         "paper's number of updates per trial",
         "how the B transitions of one decision update the shared Q-function",
     )
+    explore_hold: int = _p(
+        1,
+        "decisions",
+        "paper: eq. (6) draws a new action at every 300 ms decision. Larger values are an "
+        "option beyond the paper (persistent exploration): while training, each action drawn "
+        "from eq. (6) is kept for this many decisions before the next draw. The update of eq. "
+        "(5) still runs at every decision, so Q keeps its one-decision meaning, and the greedy "
+        "policy (evaluation, t = 0) is unaffected",
+        "decisions an exploratory draw of eq. (6) is held",
+    )
     blowup_speed: float = _p(
         1e3,
         "m/s or rad/s",

@@ -130,6 +130,7 @@ class SerialTrainer:
         self.key = jax.random.PRNGKey(seed)
         self.physics_steps = 0
         self._select = jax.jit(lambda *a: nrbf.select_actions(lp, self.grid, *a))
+        self._persist = jax.jit(lambda *a: nrbf.persist(lp, *a))
         self._learn = jax.jit(lambda *a: nrbf.q_learning_step(lp, self.grid, self.optimizer, *a))
         self._outcome = jax.jit(lambda state: E.trial_outcome(self.env, state))
 
@@ -148,6 +149,7 @@ class SerialTrainer:
         self._set_yaw(yaw)
         r.reset()
         learning, time_s, outcome, rewards, actions = False, 0.0, E.RUNNING, [], []
+        prev_a, hold = jnp.asarray([-1], jnp.int32), jnp.asarray([0], jnp.int32)
         for k in range(cfg.decisions_per_trial):
             beta = r.d.qpos[r.ix.pivot_q]
             a_sym, a_phys, s, q = self._select(
@@ -158,6 +160,16 @@ class SerialTrainer:
                 jax.random.fold_in(k_act, k),
                 jnp.float32(temperature),
             )
+            a_sym, a_phys, hold = self._persist(
+                a_sym,
+                a_phys,
+                jnp.asarray([beta]),
+                prev_a,
+                hold,
+                jnp.asarray([learning]),
+                jnp.float32(temperature),
+            )
+            prev_a = a_phys
             info = r.decide(int(a_phys[0]))
             self.physics_steps += cfg.physics_steps_per_decision
             was_learning = learning

@@ -222,11 +222,14 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
         key, k_act = jax.random.split(ts.key)
 
         def decision(carry, k):
-            w, opt_state, trials_done, states, best_x, m, prev_a = carry
+            w, opt_state, trials_done, states, best_x, m, prev_a, hold = carry
             beta = states.data.qpos[:, pivot_q]
             k_dec = jax.random.fold_in(k_act, k)
             a_sym, a_phys, s, q = nrbf.select_actions(
                 lp, grid, w, states.carry.fx, beta, states.learning, k_dec, temperature
+            )
+            a_sym, a_phys, hold = nrbf.persist(
+                lp, a_sym, a_phys, beta, prev_a, hold, states.learning, temperature
             )
             active = states.outcome == E.RUNNING
             free = ~jax.vmap(E.touching_obstacle, in_axes=(None, 0))(env, states.data)
@@ -270,7 +273,7 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
             running = jnp.sum(new_states.outcome == E.RUNNING)
             jax.debug.callback(PROGRESS, k + 1, n, running)
             prev_a = jnp.where(new_states.outcome == E.RUNNING, a_phys, -1)
-            return (w, opt_state, trials_done, new_states, best_x, m, prev_a), None
+            return (w, opt_state, trials_done, new_states, best_x, m, prev_a, hold), None
 
         n = env.config.decisions_per_trial
         m0 = RoundMetrics(
@@ -287,8 +290,9 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
         )
         best_x = jnp.zeros(b, jnp.float32)
         prev_a = jnp.full(b, -1, jnp.int32)
-        carry = (ts.weights, ts.opt_state, ts.trials_done, states, best_x, m0, prev_a)
-        (w, opt_state, trials_done, states, best_x, m, _), _ = jax.lax.scan(
+        hold = jnp.zeros(b, jnp.int32)
+        carry = (ts.weights, ts.opt_state, ts.trials_done, states, best_x, m0, prev_a, hold)
+        (w, opt_state, trials_done, states, best_x, m, _, _), _ = jax.lax.scan(
             decision, carry, jnp.arange(n)
         )
         timeouts = jnp.sum(states.outcome == E.RUNNING).astype(jnp.int32)
