@@ -252,12 +252,21 @@ def run_serial_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProc
     return run_cli(*args, timeout=timeout, module="wheelleg_mjx.serial")
 
 
-def test_serial_cli_runs_trials():
-    r = run_serial_cli("--trials", "2", "--max-trial-time", "0.6")
+def test_serial_cli_runs_trials(tmp_path):
+    out = tmp_path / "serial"
+    r = run_serial_cli("--trials", "2", "--max-trial-time", "0.6", "--out", str(out))
     assert r.returncode == 0, r.stderr[-2000:]
     lines = [x for x in r.stdout.strip().splitlines() if "warp" not in x]  # MJX's import notes
     assert lines[0].startswith("trial 1/2: ") and lines[1].startswith("trial 2/2: ")
     assert lines[-1].startswith("2 trials in ") and "timeout" in lines[-1]
+    rows = [json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines()]
+    assert [row["trial"] for row in rows] == [1, 2]
+    assert all(
+        row["outcome"] == "timeout" and f"x = {row['x']:.2f} m" in line
+        for row, line in zip(rows, lines, strict=False)
+    )
+    policy = load_policy(out)  # the weights after the last trial, readable by evaluate --run
+    assert policy.weights.shape == (375, 7) and np.all(np.isfinite(policy.weights))
 
 
 @pytest.mark.parametrize(

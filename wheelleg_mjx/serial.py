@@ -9,6 +9,8 @@ serial baseline of ``benchmarks/throughput.py`` all run through it.
 from __future__ import annotations
 
 import collections
+import json
+import pathlib
 import sys
 import time
 from typing import Any, NamedTuple
@@ -30,6 +32,7 @@ from wheelleg_mjx.cli import (
 )
 from wheelleg_mjx.model import LEG_NAMES, scenes
 from wheelleg_mjx.params import LearnerParams
+from wheelleg_mjx.policy import save_policy
 
 
 class StepInfo(NamedTuple):
@@ -234,6 +237,13 @@ def main(argv: list[str] | None = None) -> int:
     lp = LearnerParams()
     p.add_argument("--trials", type=int, default=500, help="trials to run (default 500)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
+    p.add_argument(
+        "--out",
+        type=pathlib.Path,
+        default=None,
+        help="folder for trials.jsonl (one line per trial) and policy.npz (the weights after "
+        "the latest trial, for python -m wheelleg_mjx.evaluate --run); default: none",
+    )
     add_learner_flags(p, lp)
     add_set_flag(p)
     args = p.parse_args(argv)
@@ -247,6 +257,12 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(e))
     lp = config.learner
     trainer = SerialTrainer(config, seed=args.seed)
+    if args.out is not None:
+        try:
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / "trials.jsonl").write_text("")
+        except OSError as e:
+            p.error(f"--out {args.out}: {e.strerror}")
     counts: collections.Counter[str] = collections.Counter()
     start = time.perf_counter()
     for k in range(args.trials):
@@ -258,6 +274,19 @@ def main(argv: list[str] | None = None) -> int:
             f"{time.perf_counter() - start:.0f} s",
             flush=True,
         )
+        if args.out is not None:
+            row = {k: v for k, v in res.items() if k != "actions"}
+            row.update(trial=k + 1, x=float(trainer.robot.d.qpos[0]), actions=res["actions"])
+            with open(args.out / "trials.jsonl", "a") as f:
+                f.write(json.dumps(row) + "\n")
+            save_policy(
+                args.out / "policy.npz",
+                np.asarray(trainer.weights),
+                np.asarray(trainer.grid.centres),
+                np.asarray(trainer.grid.widths),
+                lp.force_scale,
+                lp.nu,
+            )
     summary = ", ".join(f"{n} {name}" for name, n in sorted(counts.items()))
     print(f"{args.trials} trials in {time.perf_counter() - start:.0f} s: {summary}")
     return 0
