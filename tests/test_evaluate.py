@@ -228,6 +228,13 @@ def test_cli_json_has_every_field_for_a_run_and_the_baselines(tiny_runs, capsys)
         assert len(r["actions"]) == 7 and sum(r["actions"]) == 3
         assert r["time_s"] == pytest.approx(0.9)
         assert math.isfinite(r["distance_m"]) and math.isfinite(r["mean_reward"])
+    (tiny_runs["npz"] / T.CONFIG_FILE).rename(tiny_runs["npz"] / "saved.json")
+    try:  # a serial run's folder: policy.npz only, the default config
+        assert ev.main(["--run", str(tiny_runs["npz"]), "--scene", "beams", "--json",
+                        "--max-trial-time", "0.3"]) == 0  # fmt: skip
+        assert json.loads(capsys.readouterr().out)["actions"] == [1, 0, 0, 0, 0, 0, 0]
+    finally:
+        (tiny_runs["npz"] / "saved.json").rename(tiny_runs["npz"] / T.CONFIG_FILE)
     assert rows[3]["options"] == {"mirror": True}
     assert rows[4]["actions"] == [3, 0, 0, 0, 0, 0, 0]  # regular: action 1 only
 

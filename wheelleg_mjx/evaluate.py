@@ -619,8 +619,11 @@ def controller_from_flags(
 ) -> tuple[Callable[[int], Controller], E.EnvConfig, str]:
     """The controller factory, the environment config and a name, from the policy flags."""
     if args.run is not None:
-        config = run_config(args.run)
         policy = run_policy(args.run)
+        # A folder holding only a policy.npz (serial --out) keeps no config: the defaults,
+        # changed by --set, are used.
+        only_policy = not any((args.run / f).is_file() for f in ("config.json", "results.json"))
+        config = E.EnvConfig() if only_policy else run_config(args.run)
         start = config.learner.start_speed
         return (lambda seed: Greedy(policy, start)), config, f"learned ({args.run})"
     return baseline(args.policy), E.EnvConfig(), args.policy
