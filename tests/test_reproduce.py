@@ -131,3 +131,26 @@ def test_progress_is_rate_limited_but_shows_each_rounds_first_and_last_decision(
         progress(k, 200, 4)
     lines = capsys.readouterr().err.splitlines()
     assert [line.split()[2] for line in lines] == ["1/200", "200/200", "1/200", "200/200"]
+
+
+def test_learning_curve_by_hand(tmp_path):
+    """Mean and spread over seeds of the training success, per temperature; the PNG is drawn."""
+    runs = [{"temperature": t, "seed": k} for t in (0.01, 0.003) for k in (0, 1)]
+    rates = [(0.0, 0.2, 0.0, 0.0), (0.4, 0.6, 0.1, 0.3)]  # rounds × runs
+    rounds = [
+        {"per_run": [{"success_rate": r, "trials_done": 256 * (i + 1)} for r in row]}
+        for i, row in enumerate(rates)
+    ]
+    results = {"runs": runs, "rounds": rounds,
+               "greedy": {"success_rate_both_sides_per_run": [0.5, 0.7, 0.0, 0.2]}}  # fmt: skip
+    c = R.learning_curve(results)
+    assert list(c) == [0.01, 0.003]
+    np.testing.assert_allclose(c[0.01]["trials"], [256, 512])
+    np.testing.assert_allclose(c[0.01]["mean"], [0.1, 0.5])
+    np.testing.assert_allclose(c[0.01]["sd"], [0.1, 0.1])
+    np.testing.assert_allclose(c[0.003]["mean"], [0.0, 0.2])
+    np.testing.assert_allclose(c[0.003]["runs"], [[0.0, 0.1], [0.0, 0.3]])
+    pytest.importorskip("matplotlib", reason="the plot needs matplotlib (extra 'plot')")
+    png = tmp_path / R.CURVE_FILE
+    assert R.plot_learning_curve(results, png)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
