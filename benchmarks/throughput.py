@@ -392,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="CPU smoke run: sizes 1,2, 0.6 s trials, one serial trial",
     )
-    tuning = p.add_argument_group("tuning knobs (issue 5; defaults are the package's)")
+    tuning = p.add_argument_group("tuning knobs (defaults are the package's)")
     tuning.add_argument("--iterations", type=int, default=None, help="constraint solver iterations")
     tuning.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations")
     tuning.add_argument(
