@@ -184,6 +184,11 @@ class _Progress:
 PROGRESS = _Progress()
 
 
+def _count_actions(mask: jax.Array, actions: jax.Array) -> jax.Array:
+    """[7] int: how many of the masked robots took each physical action."""
+    return jnp.sum(mask[:, None] & (actions[:, None] == jnp.arange(7)), 0)
+
+
 def _park(env: E.Env, state: E.EnvState, home: E.EnvState) -> E.EnvState:
     """A robot whose trial has ended waits at home (masked) until the round ends."""
     done = state.outcome != E.RUNNING  # [B]
@@ -262,10 +267,8 @@ def _make_trainer(env_config: E.EnvConfig, num_envs: int, rounds_per_call: int) 
                 + jnp.sum(ended[:, None] & (new_states.outcome[:, None] == jnp.arange(6)), 0),
                 reward_sum=m.reward_sum + jnp.sum(jnp.where(valid, dec.reward, 0.0)),
                 updates=m.updates + jnp.sum(valid),
-                action_counts=m.action_counts
-                + jnp.sum(valid[:, None] & (a_phys[:, None] == jnp.arange(7)), 0),
-                free_action_counts=m.free_action_counts
-                + jnp.sum((valid & free)[:, None] & (a_phys[:, None] == jnp.arange(7)), 0),
+                action_counts=m.action_counts + _count_actions(valid, a_phys),
+                free_action_counts=m.free_action_counts + _count_actions(valid & free, a_phys),
                 switches=m.switches + jnp.sum(valid & (a_phys != prev_a)),
             )
             best_x = jnp.where(active & jnp.isfinite(x), jnp.maximum(best_x, x), best_x)
