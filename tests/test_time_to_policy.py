@@ -1,0 +1,77 @@
+"""benchmarks/time_to_policy.py: the wall-time record of a tiny CPU run, and its summary."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import pathlib
+import sys
+
+import pytest
+
+ROOT = pathlib.Path(__file__).parents[1]
+
+
+@pytest.fixture(scope="module")
+def ttp():
+    spec = importlib.util.spec_from_file_location(
+        "time_to_policy", ROOT / "benchmarks" / "time_to_policy.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_summary_counts_only_the_seeds_that_reached_the_target(ttp):
+    runs = [
+        {"reached": True, "seconds_to_policy": 30.0, "trials_to_policy": 512},
+        {"reached": False, "seconds_to_policy": None, "trials_to_policy": None},
+        {"reached": True, "seconds_to_policy": 50.0, "trials_to_policy": 1024},
+        {"reached": True, "seconds_to_policy": 40.0, "trials_to_policy": 768},
+    ]
+    s = ttp.summarise(runs)
+    assert (s["seeds_reached"], s["seeds"]) == (3, 4)
+    assert (s["median_s"], s["min_s"], s["max_s"]) == (40.0, 30.0, 50.0)
+    assert s["median_trials"] == 768
+    none = ttp.summarise(runs[1:2])
+    assert none["median_s"] is None and none["seeds_reached"] == 0
+
+
+def test_quick_run_evaluates_after_every_round(ttp, tmp_path, capsys):
+    out = tmp_path / "ttp.json"
+    assert ttp.main(["--quick", "--serial-trials", "1", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["eval_yaws"] == 2 and r["trial_time_s"] == 0.9
+    (size,) = r["sizes"]
+    assert size["num_envs"] == 2 and size["compile_s"] > 0
+    (run,) = size["runs"]
+    # 4 trials at 2 robots per round: two rounds, each followed by a greedy evaluation
+    assert [e["trials"] for e in run["evaluations"]] == [2, 4]
+    seconds = [e["seconds"] for e in run["evaluations"]]
+    assert 0 < seconds[0] < seconds[1]
+    for e in run["evaluations"]:
+        assert 0.0 <= e["greedy"] <= 1.0
+    # 0.9 s trials never cross the track: the target is not reached, and nothing is projected
+    assert not run["reached"] and run["seconds_to_policy"] is None
+    assert r["serial"]["seconds_per_trial"] > 0
+    assert "projected_seconds_to_policy" not in r["serial"]
+    assert "robots" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--sizes", "0"], "--sizes must be positive"),
+        (["--sizes", "a,b"], "comma-separated integers"),
+        (["--target", "1.5"], "--target must be in (0, 1]"),
+        (["--seeds", "0"], "must be positive"),
+        (["--set", "robot.nope=1"], "no parameter 'nope'"),
+    ],
+)
+def test_bad_flags_get_one_line_and_exit_2(ttp, argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        ttp.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and message in err, err
