@@ -40,6 +40,15 @@ from wheelleg_mjx import env as E  # noqa: E402
 from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides  # noqa: E402
 
 REGULAR = 0  # code id of action 1, the regular mode
+STAGE_NAMES = (
+    "trainer step",
+    "mjx.step",
+    "controller",
+    "fwd_position",
+    "collision",
+    "constraint rows",
+    "solver",
+)
 
 
 def warm_states(env: E.Env, b: int, seconds: float) -> E.EnvState:
@@ -79,7 +88,7 @@ def stages(env: E.Env) -> dict:
     def physics(stage):
         return lambda yaw, d, c: (stage(E.step_model(env, yaw), d), c)
 
-    return {
+    fns = {
         "trainer step": trainer_step,
         "mjx.step": physics(mjx.step),
         "controller": controller,
@@ -88,6 +97,8 @@ def stages(env: E.Env) -> dict:
         "constraint rows": physics(mjx.make_constraint),
         "solver": physics(mjx.solve),
     }
+    assert tuple(fns) == STAGE_NAMES
+    return fns
 
 
 def time_stage(stage, states: E.EnvState, steps: int, repeats: int) -> dict:
@@ -118,6 +129,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--warmup", type=float, default=2.0, help="seconds of the regular mode first (default 2)"
     )
+    p.add_argument(
+        "--stages",
+        default=None,
+        help="comma-separated stages to time (default: all; mjx.step is always timed)",
+    )
     add_set_flag(p)
     p.add_argument("--out", type=pathlib.Path, default=pathlib.Path("step_latency.json"))
     args = p.parse_args(argv)
@@ -131,6 +147,12 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--steps and --repeats must be positive integers")
     if not 0 < args.warmup <= 60:
         p.error(f"--warmup must be in (0, 60] s, got {args.warmup}")
+    known = list(STAGE_NAMES)
+    chosen = known if args.stages is None else [n.strip() for n in args.stages.split(",")]
+    unknown = [n for n in chosen if n not in known]
+    if unknown:
+        p.error(f"--stages: unknown {', '.join(map(repr, unknown))} (one of {', '.join(known)})")
+    chosen = [n for n in known if n in chosen or n == "mjx.step"]
     if args.out.is_dir():
         p.error(f"--out {args.out} is a folder; give a .json file path")
     try:
@@ -158,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
         row = {"num_envs": b, "penetrating_contacts": contacts, "stages": {}}
         result["rows"].append(row)
         for name, stage in stages(env).items():
+            if name not in chosen:
+                continue
             row["stages"][name] = time_stage(stage, states, args.steps, args.repeats)
             r = row["stages"][name]
             print(
