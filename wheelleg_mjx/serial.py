@@ -20,9 +20,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from wheelleg_mjx import _mj_step_ffi, nrbf
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
-from wheelleg_mjx import nrbf
 from wheelleg_mjx.cli import (
     Parser,
     add_learner_flags,
@@ -43,21 +43,50 @@ class StepInfo(NamedTuple):
     beta: float
 
 
-class SerialRobot:
-    """A C-MuJoCo robot on any scene, stepped with :func:`wheelleg_mjx.env.control_step`."""
+class FusedRecord(NamedTuple):
+    """What each step of a fused decision saw and commanded (leading axis: the steps)."""
 
-    def __init__(self, m: mujoco.MjModel, config: E.EnvConfig | None = None):
+    carry: E.StepCarry  # the control step's carry before the step
+    qpos: jax.Array  # [n, nq] float32, as the control step read them
+    qvel: jax.Array  # [n, nv]
+    act: jax.Array  # [n, na]
+    wheel_pos: jax.Array  # [n, 4, 3]
+    ctrl: jax.Array  # [n, nu] the commands given to mj_step
+
+
+class SerialRobot:
+    """A C-MuJoCo robot on any scene, stepped with :func:`wheelleg_mjx.env.control_step`.
+
+    Two ways to run a decision, with the same control law (the jitted
+    :func:`wheelleg_mjx.env.control_step`) and the same ``mj_step``:
+
+    * fused (``fused=True``, the default where a C++ compiler is found): :meth:`decide` runs
+      the whole decision period in one compiled program, a ``jax.lax.scan`` of the control step
+      and C ``mj_step`` (:mod:`wheelleg_mjx._mj_step_ffi`), with no Python between two steps;
+    * per step (``fused=False``, and :meth:`step`, and :meth:`decide` with ``on_step``): Python
+      calls the jitted control step, then ``mj_step``, every millisecond. The serial baseline
+      before the fused path, kept for comparison and for callers that watch every step.
+    """
+
+    def __init__(
+        self, m: mujoco.MjModel, config: E.EnvConfig | None = None, fused: bool | None = None
+    ):
         self.m = m
         self.d = mujoco.MjData(m)
         self.config = config or E.EnvConfig()
         self.ix = ctl.RobotIndex.from_model(m)
         self._wheels = np.array(self.ix.wheel_body)
+        if fused is None:
+            fused = _mj_step_ffi.available()
+        self.fused = fused
         cfg, ix = self.config, self.ix
         self._step = jax.jit(
             lambda carry, qpos, qvel, act, wheels, a: E.control_step(
                 cfg, ix, carry, qpos, qvel, act, wheels, a
             )
         )
+        self._decision = jax.jit(self._fused_decision, static_argnames="record")
+        self._cpu = jax.devices("cpu")[0]
         self.reset()
 
     def reset(self) -> None:
@@ -87,15 +116,57 @@ class SerialRobot:
         """Hold ``action`` for one decision period; ``on_step(robot)`` runs after each step."""
         self.carry = self.carry._replace(reward_sum=jnp.zeros((), jnp.float32))
         n = self.config.physics_steps_per_decision
-        for _ in range(n):
-            self.step(action)
-            if on_step is not None:
-                on_step(self)
+        if self.fused and on_step is None:
+            self.run_fused(action)
+        else:
+            for _ in range(n):
+                self.step(action)
+                if on_step is not None:
+                    on_step(self)
         return StepInfo(
             reward=float(self.carry.reward_sum) / n,
             fx=np.asarray(self.carry.fx),
             beta=float(self.d.qpos[self.ix.pivot_q]),
         )
+
+    def run_fused(self, action: int, record: bool = False) -> Any:
+        """One decision period in one compiled program (control step and C ``mj_step``).
+
+        Advances ``self.d`` and ``self.carry`` as ``physics_steps_per_decision`` calls of
+        :meth:`step` would. With ``record``, returns what each step saw and did: a
+        :class:`FusedRecord` of arrays with a leading axis of the period's steps.
+        """
+        with jax.default_device(self._cpu):
+            d = self.d
+            carry, rec = self._decision(
+                self.carry,
+                d.qpos,
+                d.qvel,
+                d.act,
+                d.xpos[self._wheels],
+                jnp.int32(action),
+                record=record,
+            )
+            self.carry = jax.block_until_ready(carry)  # mj_step writes self.d until then
+        return rec
+
+    def _fused_decision(self, carry, qpos, qvel, act, wheels, action, record: bool):
+        cfg, ix = self.config, self.ix
+        wheel_ids = tuple(int(b) for b in self._wheels)
+
+        def body(c, _):
+            carry, obs = c
+            ctrl, new_carry = E.control_step(cfg, ix, carry, *obs, action)
+            new_obs = _mj_step_ffi.mj_step(self.m, self.d, wheel_ids, ctrl)
+            out = FusedRecord(carry, *obs, ctrl) if record else None
+            return (new_carry, new_obs), out
+
+        f32 = jnp.float32
+        obs = tuple(jnp.asarray(x, f32) for x in (qpos, qvel, act, wheels))
+        (carry, _), rec = jax.lax.scan(
+            body, (carry, obs), None, length=cfg.physics_steps_per_decision
+        )
+        return carry, rec
 
     def wheel_normal_forces(self) -> np.ndarray:
         """[4] total normal contact force on each wheel (N), from MuJoCo's contacts."""
