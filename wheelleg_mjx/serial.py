@@ -9,6 +9,7 @@ serial baseline of ``benchmarks/throughput.py`` all run through it.
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import pathlib
 import sys
@@ -86,7 +87,10 @@ class SerialRobot:
             )
         )
         self._decision = jax.jit(self._fused_decision, static_argnames="record")
-        self._cpu = jax.devices("cpu")[0]
+        # The custom call runs on the CPU backend only; elsewhere the program is put there.
+        cpu = jax.devices("cpu")[0]
+        on_cpu = jax.default_backend() == "cpu"
+        self._on_cpu = contextlib.nullcontext if on_cpu else lambda: jax.default_device(cpu)
         self.reset()
 
     def reset(self) -> None:
@@ -114,11 +118,11 @@ class SerialRobot:
 
     def decide(self, action: int, on_step: Any = None) -> StepInfo:
         """Hold ``action`` for one decision period; ``on_step(robot)`` runs after each step."""
-        self.carry = self.carry._replace(reward_sum=jnp.zeros((), jnp.float32))
         n = self.config.physics_steps_per_decision
         if self.fused and on_step is None:
             self.run_fused(action)
         else:
+            self.carry = self.carry._replace(reward_sum=jnp.zeros((), jnp.float32))
             for _ in range(n):
                 self.step(action)
                 if on_step is not None:
@@ -132,11 +136,12 @@ class SerialRobot:
     def run_fused(self, action: int, record: bool = False) -> Any:
         """One decision period in one compiled program (control step and C ``mj_step``).
 
-        Advances ``self.d`` and ``self.carry`` as ``physics_steps_per_decision`` calls of
-        :meth:`step` would. With ``record``, returns what each step saw and did: a
-        :class:`FusedRecord` of arrays with a leading axis of the period's steps.
+        Advances ``self.d`` and ``self.carry`` as :meth:`decide` does (the carry's reward sum
+        restarts from zero, then ``physics_steps_per_decision`` calls of :meth:`step`). With
+        ``record``, returns what each step saw and did: a :class:`FusedRecord` of arrays with a
+        leading axis of the period's steps.
         """
-        with jax.default_device(self._cpu):
+        with self._on_cpu():
             d = self.d
             carry, rec = self._decision(
                 self.carry,
@@ -144,7 +149,7 @@ class SerialRobot:
                 d.qvel,
                 d.act,
                 d.xpos[self._wheels],
-                jnp.int32(action),
+                np.int32(action),
                 record=record,
             )
             self.carry = jax.block_until_ready(carry)  # mj_step writes self.d until then
@@ -162,6 +167,7 @@ class SerialRobot:
             return (new_carry, new_obs), out
 
         f32 = jnp.float32
+        carry = carry._replace(reward_sum=jnp.zeros((), f32))
         obs = tuple(jnp.asarray(x, f32) for x in (qpos, qvel, act, wheels))
         (carry, _), rec = jax.lax.scan(
             body, (carry, obs), None, length=cfg.physics_steps_per_decision
