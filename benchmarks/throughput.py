@@ -4,7 +4,10 @@ Measures, on whatever machine runs it:
 
 1. serial training, the paper's setting: one robot, trials one after another, C MuJoCo
    (``mujoco.mj_step``) on one core with the package's controller and learner
-   (:class:`wheelleg_mjx.serial.SerialTrainer`); plus bare ``mj_step`` as a reference;
+   (:class:`wheelleg_mjx.serial.SerialTrainer`, each decision one compiled program of control
+   and physics: the baseline every "× serial" is against); the same trainer calling the
+   jitted control step from Python every millisecond (its earlier, slower form); and bare
+   ``mj_step`` as the serial ceiling (the "of ceiling" column of the serial rows);
 2. the MJX trainer with one environment;
 3. the MJX trainer at larger batches (``--sizes``), until memory runs out;
 4. the ceiling: bare ``mjx.step`` rollouts of the same model at the same batch sizes, two
@@ -44,7 +47,7 @@ from wheelleg_mjx import env as E  # noqa: E402
 from wheelleg_mjx import nrbf  # noqa: E402
 from wheelleg_mjx import train as T  # noqa: E402
 from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides  # noqa: E402
-from wheelleg_mjx.serial import SerialTrainer  # noqa: E402
+from wheelleg_mjx.serial import SerialRobot, SerialTrainer  # noqa: E402
 
 PAPER_TRIALS = 500
 DEFAULT_SIZES = (1, 16, 64, 256, 1024, 4096, 16384)
@@ -73,19 +76,33 @@ def _row(name: str, b: int, compile_s: float, run_s: float, steps: int) -> dict:
     }
 
 
-def bench_serial(config: E.EnvConfig, trials: int) -> dict:
-    """(1) the serial C-MuJoCo trainer, and bare mj_step on the same model, on one CPU core.
+def bench_serial(config: E.EnvConfig, trials: int) -> list[dict]:
+    """(1) the serial C-MuJoCo trainer, its per-step baseline and bare mj_step, on the CPU.
 
-    Its small jitted functions run on the CPU backend even where a GPU is present: a GPU round
-    trip every millisecond of simulation would only slow the serial program down.
+    Three rows: the trainer as it runs (each decision one compiled program of control and
+    physics, :meth:`wheelleg_mjx.serial.SerialRobot.run_fused`), the same trainer calling the
+    jitted control step from Python every millisecond (``fused=False``, the serial baseline
+    before), and bare ``mj_step`` of the same model (no controller, no learner). Run under
+    ``taskset -c 0`` for one core. The small jitted functions run on the CPU backend even where
+    a GPU is present: a GPU round trip every millisecond would only slow the serial program.
     """
     with jax.default_device(jax.devices("cpu")[0]):
-        return _bench_serial(config, trials)
+        rows = [
+            _bench_serial(config, trials, fused=True),
+            _bench_serial(config, trials, fused=False),
+            _bench_bare_mj_step(config),
+        ]
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    for r in rows:
+        r["cpu_cores"] = cores
+        r["fraction_of_bare_mj_step"] = r["steps_per_s"] / rows[2]["steps_per_s"]
+    return rows
 
 
-def _bench_serial(config: E.EnvConfig, trials: int) -> dict:
+def _bench_serial(config: E.EnvConfig, trials: int, fused: bool) -> dict:
     t0 = time.perf_counter()
     trainer = SerialTrainer(config, seed=0)
+    trainer.robot = SerialRobot(trainer.env.mj_model, config, fused=fused)
     trainer.trial(config.learner.temperature, yaw=0.0)  # compiles the jitted pieces
     compile_s = time.perf_counter() - t0
     steps0 = trainer.physics_steps
@@ -94,23 +111,18 @@ def _bench_serial(config: E.EnvConfig, trials: int) -> dict:
         trainer.trial(config.learner.temperature)
     run_s = time.perf_counter() - t
     steps = trainer.physics_steps - steps0
-    m = trainer.env.mj_model
+    name = "serial C MuJoCo trainer" if fused else "serial trainer, per-step jit"
+    return _row(name, 1, compile_s, run_s, steps) | {"peak_bytes": None}
+
+
+def _bench_bare_mj_step(config: E.EnvConfig, n: int = 20000) -> dict:
+    """Bare ``mj_step`` of the training model from the home pose, commands zero."""
+    m = E.make_env(config).mj_model
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
-    n = 20000
     t = time.perf_counter()
     mujoco.mj_step(m, d, nstep=n)
-    bare = n / (time.perf_counter() - t)
-    return {
-        "name": "serial C MuJoCo trainer",
-        "num_envs": 1,
-        "compile_s": compile_s,
-        "run_s": run_s,
-        "physics_steps": steps,
-        "steps_per_s": steps / run_s,
-        "bare_mj_step_per_s": bare,
-        "peak_bytes": None,
-    }
+    return _row("bare mj_step", 1, 0.0, time.perf_counter() - t, n) | {"peak_bytes": None}
 
 
 def _action_shares(counts) -> list[float]:
@@ -318,7 +330,8 @@ def table(rows: list[dict]) -> str:
             lines.append(f"{r['name']:26s} {r['num_envs']:6d}  {r['error']}")
             continue
         peak = f"{r['peak_bytes'] / 2**20:8.0f}" if r.get("peak_bytes") else f"{'-':>8s}"
-        frac = f"{r['fraction_of_ceiling']:10.0%}" if "fraction_of_ceiling" in r else f"{'':>10s}"
+        of = r.get("fraction_of_ceiling", r.get("fraction_of_bare_mj_step"))
+        frac = f"{of:10.0%}" if of is not None else f"{'':>10s}"
         if "fraction_of_replay_ceiling" in r:
             frac += f" {r['fraction_of_replay_ceiling']:9.0%}"
         speedup = f"{r['speedup_over_serial']:8.1f}×" if "speedup_over_serial" in r else " " * 9
@@ -373,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
         type=str,
         default=None,
         help="comma-separated batch sizes for the MJX trainer and the ceiling "
-        f"(default {','.join(map(str, DEFAULT_SIZES))}; 1,2 with --quick)",
+        f"(default {','.join(map(str, DEFAULT_SIZES))}; 1 with --quick)",
     )
     p.add_argument(
         "--trial-time",
@@ -390,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="CPU smoke run: sizes 1,2, 0.6 s trials, one serial trial",
+        help="CPU smoke run: size 1, 0.6 s trials, one serial trial",
     )
     tuning = p.add_argument_group("tuning knobs (defaults are the package's)")
     tuning.add_argument("--iterations", type=int, default=None, help="constraint solver iterations")
@@ -417,7 +430,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = p.parse_args(argv)
     if args.sizes is None:
-        args.sizes = "1,2" if args.quick else ",".join(map(str, DEFAULT_SIZES))
+        args.sizes = "1" if args.quick else ",".join(map(str, DEFAULT_SIZES))
     try:
         sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     except ValueError:
@@ -492,8 +505,13 @@ def main(argv: list[str] | None = None) -> int:
         args.out.write_text(json.dumps(result, indent=2))
 
     if args.serial_trials:
-        rows.append(bench_serial(config, args.serial_trials))
-        print(f"  serial: {rows[0]['steps_per_s']:.3g} steps/s", flush=True)
+        rows.extend(bench_serial(config, args.serial_trials))
+        for r in rows:
+            print(
+                f"  {r['name']}: {r['steps_per_s']:.3g} steps/s, "
+                f"{r['fraction_of_bare_mj_step']:.0%} of bare mj_step",
+                flush=True,
+            )
         save()
     out_of_memory = False
     for b in sizes:

@@ -37,6 +37,8 @@ def test_quick_benchmark_reports_every_row(tmp_path):
     names = [row["name"] for row in result["rows"]]
     assert names == [
         "serial C MuJoCo trainer",
+        "serial trainer, per-step jit",
+        "bare mj_step",
         "MJX trainer",
         "bare mjx.step",
         "bare mjx.step, replay",
@@ -51,16 +53,20 @@ def test_quick_benchmark_reports_every_row(tmp_path):
             "speedup_over_serial",
         ):
             assert row[key] > 0, (row["name"], key)
-    assert 0 < result["rows"][1]["fraction_of_ceiling"]
-    assert 0 < result["rows"][1]["fraction_of_replay_ceiling"]
+    rows = dict(zip(names, result["rows"], strict=True))
+    trainer = rows["MJX trainer"]
+    assert 0 < trainer["fraction_of_ceiling"]
+    assert 0 < trainer["fraction_of_replay_ceiling"]
+    for name in ("serial C MuJoCo trainer", "serial trainer, per-step jit"):
+        assert 0 < rows[name]["fraction_of_bare_mj_step"] < 1.5, rows[name]
     # The replay retraces the controller's motion (same commands, same physics, no controller):
     # it ends where the recording ended, and the robot has moved (0.6 s of advancing).
-    replay = result["rows"][3]
+    replay = rows["bare mjx.step, replay"]
     assert replay["replay_max_qpos_diff"] < 1e-4, replay
     assert replay["replay_final_mean_x"] > 0.02, replay
     # Both report the shares of the seven actions in their learning decisions (none yet in
     # 0.6 s trials, which end before the start speed: all shares zero then).
-    for row in (result["rows"][1], replay):
+    for row in (trainer, replay):
         shares = row["action_shares"]
         assert len(shares) == 7 and min(shares) >= 0, row
         assert abs(sum(shares) - 1) < 1e-3 or sum(shares) == 0, row
