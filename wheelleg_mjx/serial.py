@@ -2,8 +2,11 @@
 
 This is the program a researcher would write without MJX: ``mujoco.mj_step`` on one CPU core,
 with the package's own controller, force filter and reward (:func:`wheelleg_mjx.env.control_step`)
-called at every 1 ms step. The scripted experiments, the physics tests of the controller and the
-serial baseline of ``benchmarks/throughput.py`` all run through it.
+at every 1 ms step. By default each 300 ms decision is one compiled program, the control step and
+C ``mj_step`` (an XLA custom call, :mod:`wheelleg_mjx._mj_step_ffi`) in one ``jax.lax.scan``, so
+that no Python runs between two steps; ``SerialRobot(..., fused=False)`` calls the jitted control
+step from Python every step instead. The scripted experiments, the physics tests of the
+controller and the serial baseline of ``benchmarks/throughput.py`` all run through it.
 """
 
 from __future__ import annotations
