@@ -103,7 +103,7 @@ def _bench_serial(config: E.EnvConfig, trials: int, fused: bool) -> dict:
     t0 = time.perf_counter()
     trainer = SerialTrainer(config, seed=0)
     trainer.robot = SerialRobot(trainer.env.mj_model, config, fused=fused)
-    trainer.trial(config.learner.temperature, yaw=0.0)  # compiles the jitted pieces
+    trainer.trial(config.learner.temperature)  # compiles the jitted pieces, yaw draw included
     compile_s = time.perf_counter() - t0
     steps0 = trainer.physics_steps
     t = time.perf_counter()
@@ -111,7 +111,7 @@ def _bench_serial(config: E.EnvConfig, trials: int, fused: bool) -> dict:
         trainer.trial(config.learner.temperature)
     run_s = time.perf_counter() - t
     steps = trainer.physics_steps - steps0
-    name = "serial C MuJoCo trainer" if fused else "serial trainer, per-step jit"
+    name = "serial C MuJoCo trainer" if fused else "serial, per-step jit"
     return _row(name, 1, compile_s, run_s, steps) | {"peak_bytes": None}
 
 

@@ -37,7 +37,7 @@ def test_quick_benchmark_reports_every_row(tmp_path):
     names = [row["name"] for row in result["rows"]]
     assert names == [
         "serial C MuJoCo trainer",
-        "serial trainer, per-step jit",
+        "serial, per-step jit",
         "bare mj_step",
         "MJX trainer",
         "bare mjx.step",
@@ -57,7 +57,7 @@ def test_quick_benchmark_reports_every_row(tmp_path):
     trainer = rows["MJX trainer"]
     assert 0 < trainer["fraction_of_ceiling"]
     assert 0 < trainer["fraction_of_replay_ceiling"]
-    for name in ("serial C MuJoCo trainer", "serial trainer, per-step jit"):
+    for name in ("serial C MuJoCo trainer", "serial, per-step jit"):
         assert 0 < rows[name]["fraction_of_bare_mj_step"] < 1.5, rows[name]
     # The replay retraces the controller's motion (same commands, same physics, no controller):
     # it ends where the recording ended, and the robot has moved (0.6 s of advancing).
