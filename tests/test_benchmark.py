@@ -44,14 +44,11 @@ def test_quick_benchmark_reports_every_row(tmp_path):
         "bare mjx.step, replay",
     ]
     for row in result["rows"]:
-        for key in (
-            "compile_s",
-            "steps_per_s",
-            "decisions_per_s",
-            "trials_per_s",
-            "projected_500_trials_s",
-            "speedup_over_serial",
-        ):
+        keys = ["steps_per_s", "decisions_per_s", "trials_per_s", "projected_500_trials_s"]
+        keys += ["speedup_over_serial"]
+        if row["name"] != "bare mj_step":  # C MuJoCo alone compiles nothing
+            keys += ["compile_s"]
+        for key in keys:
             assert row[key] > 0, (row["name"], key)
     rows = dict(zip(names, result["rows"], strict=True))
     trainer = rows["MJX trainer"]
