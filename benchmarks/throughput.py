@@ -21,7 +21,7 @@ for 500 trials of the full trial length, peak device memory, speed-up over (1) a
 trainer's fraction of both ceilings. Prints a table, writes JSON and a log-log plot.
 
     python benchmarks/throughput.py                 # full sweep (for a GPU)
-    python benchmarks/throughput.py --quick         # CPU smoke run, under two minutes
+    python benchmarks/throughput.py --quick         # CPU smoke run: one size, four XLA programs
 """
 
 from __future__ import annotations
