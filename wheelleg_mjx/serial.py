@@ -159,6 +159,8 @@ class SerialRobot:
         return rec
 
     def _fused_decision(self, carry, qpos, qvel, act, wheels, action, record: bool):
+        """Traced: the scan of :meth:`run_fused` from qpos ``[nq]``, qvel ``[nv]``, act ``[na]``
+        and the wheel centres ``[4, 3]``; returns the carry after the period and the record."""
         cfg, ix = self.config, self.ix
         wheel_ids = tuple(int(b) for b in self._wheels)
 
