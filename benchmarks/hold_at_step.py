@@ -25,6 +25,7 @@ import sys
 import mujoco
 import numpy as np
 
+from wheelleg_mjx import configure_jax
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
 from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides
@@ -88,6 +89,7 @@ def stall_rear(bot: SerialRobot, top: float):
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_jax()
     p = Parser(prog="benchmarks/hold_at_step.py", description=__doc__.splitlines()[0])
     p.add_argument("--yaw", type=float, default=0.0, help="step yaw in degrees (default 0)")
     p.add_argument(

@@ -38,11 +38,14 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
-from mujoco import mjx  # noqa: E402
 
+from wheelleg_mjx import (
+    configure_jax,  # noqa: E402
+    nrbf,  # noqa: E402
+    rollout,  # noqa: E402
+)
 from wheelleg_mjx import env as E  # noqa: E402
-from wheelleg_mjx import nrbf  # noqa: E402
-from wheelleg_mjx import train as T  # noqa: E402
+from wheelleg_mjx._mjx import mjx  # noqa: E402
 from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides  # noqa: E402
 from wheelleg_mjx.serial import SerialTrainer  # noqa: E402
 
@@ -126,11 +129,11 @@ def bench_trainer(config: E.EnvConfig, b: int) -> tuple[dict, jax.Array]:
     the physical actions taken in the timed round's learning decisions: on flat ground the
     warm-up round has already taught the learner that advancing pays best.
     """
-    cfg = T.TrainConfig(env=config, num_envs=b, trials=b)
-    trainer = T.make_trainer(cfg)
-    ts = T.init_train_state(trainer, 0)
+    cfg = rollout.TrainConfig(env=config, num_envs=b, trials=b)
+    trainer = rollout.make_trainer(cfg)
+    ts = rollout.init_train_state(trainer, 0)
     t = time.perf_counter()
-    compiled = T.compiled_rounds(trainer, ts)
+    compiled = rollout.compiled_rounds(trainer)
     compile_s = time.perf_counter() - t
     temperature = jnp.float32(config.learner.temperature)
     ts, m = compiled(ts, temperature, True, False)  # warm-up round
@@ -195,20 +198,6 @@ def record_commands(env: E.Env, b: int, weights: jax.Array, seed: int = 0):
     states = jax.jit(jax.vmap(lambda y: E.reset(env, y)))(yaws)
     temperature = jnp.float32(lp.temperature)
 
-    def robot(state: E.EnvState, action: jax.Array):
-        """One decision of one robot, as :func:`wheelleg_mjx.env.decide`, commands recorded."""
-        mx = E.step_model(env, state.yaw)
-
-        def step(c, _):
-            d, carry, ctrl = E.physics_step(env, mx, action, *c)
-            return (d, carry), ctrl
-
-        (data, carry), ctrls = jax.lax.scan(
-            step, (state.data, state.carry), None, length=config.physics_steps_per_decision
-        )
-        learning = state.learning | (data.qvel[0] >= lp.start_speed)  # as env.decide
-        return state._replace(data=data, carry=carry, learning=learning), ctrls
-
     def decision(states: E.EnvState, key: jax.Array):
         beta = states.data.qpos[:, env.ix.pivot_q]
         _, action, _, _ = nrbf.select_actions(
@@ -217,7 +206,9 @@ def record_commands(env: E.Env, b: int, weights: jax.Array, seed: int = 0):
         counts = jnp.sum(
             states.learning[:, None] & (action[:, None] == jnp.arange(nrbf.N_ACTIONS)), 0
         )
-        new_states, ctrls = jax.vmap(robot)(states, action)
+        new_states, _, ctrls = jax.vmap(lambda st, a: E.decide(env, st, a, record=True))(
+            states, action
+        )
         return new_states, (ctrls, counts)
 
     keys = jax.random.split(jax.random.PRNGKey(seed), config.decisions_per_trial)
@@ -367,6 +358,7 @@ def plot(rows: list[dict], path: pathlib.Path, device: str) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_jax()
     p = Parser(prog="benchmarks/throughput.py", description=__doc__.splitlines()[0])
     p.add_argument(
         "--sizes",

@@ -14,7 +14,7 @@ import pytest
 
 from wheelleg_mjx import env as E
 from wheelleg_mjx import evaluate as ev
-from wheelleg_mjx import nrbf
+from wheelleg_mjx import nrbf, rollout, runner
 from wheelleg_mjx import train as T
 from wheelleg_mjx.model import scenes
 from wheelleg_mjx.params import RobotParams
@@ -168,25 +168,25 @@ def tiny_runs(tmp_path_factory) -> dict[str, pathlib.Path]:
     ckpt.mkdir()
     (ckpt / T.CONFIG_FILE).write_text(json.dumps(cfg.to_json()))
     opt = nrbf.make_optimizer(lp)
-    mngr = T._checkpointer(ckpt)
+    mngr = runner.checkpointer(ckpt)
     for step in (1, 2):
         weights = jnp.asarray(w * step)
-        ts = T.TrainState(
+        ts = rollout.TrainState(
             weights, opt.init(weights), jnp.int32(4 * step), jax.random.PRNGKey(0), jnp.int32(step)
         )
-        T.save_checkpoint(mngr, ts)
+        runner.save_checkpoint(mngr, ts)
     repro = root / "repro"  # a reproduce folder: its config in results.json, runs stacked
     repro.mkdir()
     (repro / "results.json").write_text(json.dumps({"config": cfg.to_json(), "rounds": []}))
     stacked = jnp.stack([jnp.asarray(w), jnp.asarray(-w)])
-    ts = T.TrainState(
+    ts = rollout.TrainState(
         stacked,
         jax.vmap(opt.init)(stacked),
         jnp.asarray([4, 4], jnp.int32),
         jnp.stack([jax.random.PRNGKey(0)] * 2),
         jnp.asarray([1, 1], jnp.int32),
     )
-    T.save_checkpoint(T._checkpointer(repro), ts, step=1)
+    runner.save_checkpoint(runner.checkpointer(repro), ts, step=1)
     return {"npz": npz, "ckpt": ckpt, "repro": repro}
 
 

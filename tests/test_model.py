@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from mujoco import mjx
 
+from wheelleg_mjx._mjx import mjx
 from wheelleg_mjx.model import LEG_NAMES, TrainingSpec, batch_step_yaw, load_scene
 from wheelleg_mjx.params import RobotParams, parameter_table_markdown
 

@@ -360,21 +360,25 @@ def test_sequential_update_against_numpy_loop(grid: nrbf.Grid) -> None:
     rewards[~valid] = np.inf
     sp = dataclasses.replace(P, batch_update="sequential")
     opt = nrbf.make_optimizer(sp)
-    got, _ = jax.jit(
+    got = jax.jit(
         lambda w, st: nrbf.sequential_q_learning(
             sp,
             grid,
             opt,
-            w,
-            st,
-            jnp.int32(4),
-            jnp.asarray(s),
-            jnp.asarray(actions),
-            jnp.asarray(rewards),
+            nrbf.LearnerState(w, st, jnp.int32(4)),
+            nrbf.Transition(
+                s=jnp.asarray(s),
+                q=None,
+                a_sym=jnp.asarray(actions),
+                reward=jnp.asarray(rewards),
+                fx_next=None,
+                beta_next=None,
+                terminal=jnp.asarray(terminal),
+                valid=jnp.asarray(valid),
+                end_value=jnp.float32(0.0),
+            ),
             jnp.asarray(s_next),
-            jnp.asarray(terminal),
-            jnp.asarray(valid),
-        )
+        ).weights
     )(jnp.asarray(w0), opt.init(jnp.asarray(w0)))
     phi = np.asarray(nrbf.features(jnp.asarray(np.nan_to_num(s)), grid), np.float64)
     phi_next = np.asarray(nrbf.features(jnp.asarray(s_next), grid), np.float64)
@@ -400,22 +404,23 @@ def test_one_robot_updates_alike_under_both_rules(grid: nrbf.Grid, rule: str) ->
     # q_learning_step takes forces; s_next = eq. (7) of (fx, β) with β ≥ 0 and fx chosen so.
     fx_next = np.array([[s_next[0, 1] + s_next[0, 0], s_next[0, 2], s_next[0, 0], 0.0]])
     beta_next = np.array([abs(s_next[0, 3]) / P.nu])
-    got, _ = nrbf.q_learning_step(
+    got = nrbf.q_learning_step(
         rp,
         grid,
         opt,
-        w0,
-        opt.init(w0),
-        jnp.int32(0),
-        jnp.asarray(s[:1]),
-        q,
-        jnp.asarray(actions[:1]),
-        jnp.asarray(rewards[:1]),
-        jnp.asarray(fx_next, jnp.float32),
-        jnp.asarray(beta_next, jnp.float32),
-        jnp.asarray(terminal[:1]),
-        jnp.array([True]),
-    )
+        nrbf.LearnerState(w0, opt.init(w0), jnp.int32(0)),
+        nrbf.Transition(
+            s=jnp.asarray(s[:1]),
+            q=q,
+            a_sym=jnp.asarray(actions[:1]),
+            reward=jnp.asarray(rewards[:1]),
+            fx_next=jnp.asarray(fx_next, jnp.float32),
+            beta_next=jnp.asarray(beta_next, jnp.float32),
+            terminal=jnp.asarray(terminal[:1]),
+            valid=jnp.array([True]),
+            end_value=jnp.float32(0.0),
+        ),
+    ).weights
     s_n = symmetry.symmetric_state(fx_next[0], float(beta_next[0]), P.nu)
     phi = np.asarray(nrbf.features(jnp.asarray(s[:1]), grid), np.float64)
     phi_next = np.asarray(nrbf.features(jnp.asarray(s_n[None], jnp.float32), grid), np.float64)

@@ -11,6 +11,7 @@ from test_train import CONFIG, assert_one_line_error, run_cli
 
 from wheelleg_mjx import env as E
 from wheelleg_mjx import reproduce as R
+from wheelleg_mjx import runner
 from wheelleg_mjx import train as T
 
 OTHER_T = 0.05  # a second temperature next to CONFIG's
@@ -111,13 +112,12 @@ def test_cli_rejects_bad_input_in_one_line(args, message):
     assert_one_line_error(run_cli(*args, module="wheelleg_mjx.reproduce", timeout=120), message)
 
 
-def test_progress_prints_one_line_per_report_for_all_runs(capsys, monkeypatch):
+def test_progress_prints_one_line_per_report_for_all_runs(capsys):
     # Under the vmap over runs the callback runs once per run; one line sums their robots.
-    monkeypatch.setattr(T.PROGRESS, "interval", 0.0)
-    with R._progress_over(2):
-        for k, running in ((10, 3), (10, 4), (20, 1), (20, 0)):
-            T.PROGRESS(k, 200, running)
-    T.PROGRESS(30, 200, 5)  # a single run again after the block
+    progress = runner.DecisionPrinter(interval=0.0, group=2)
+    for k, running in ((10, 3), (10, 4), (20, 1), (20, 0)):
+        progress(k, 200, running)
+    runner.DecisionPrinter(interval=0.0)(30, 200, 5)  # a single run
     assert capsys.readouterr().err.splitlines() == [
         "  ... decision 10/200 of the round, 7 robots still running",
         "  ... decision 20/200 of the round, 1 robots still running",
@@ -126,7 +126,7 @@ def test_progress_prints_one_line_per_report_for_all_runs(capsys, monkeypatch):
 
 
 def test_progress_is_rate_limited_but_shows_each_rounds_first_and_last_decision(capsys):
-    progress = T._Progress(interval=3600.0)
+    progress = runner.DecisionPrinter(interval=3600.0)
     for k in (1, 2, 3, 200, 1, 2, 200):  # two rounds of 200 decisions
         progress(k, 200, 4)
     lines = capsys.readouterr().err.splitlines()

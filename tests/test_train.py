@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from wheelleg_mjx import env as E
+from wheelleg_mjx import rollout
 from wheelleg_mjx import train as T
 from wheelleg_mjx.model import scenes
 from wheelleg_mjx.policy import load_policy
@@ -89,8 +90,8 @@ def test_a_blown_up_robot_does_not_poison_the_shared_weights(rule):
     """NaN in one robot: its trial fails, its increments are masked, the others are untouched."""
     learner = dataclasses.replace(LEARNER, batch_update=rule)
     config = dataclasses.replace(CONFIG, env=dataclasses.replace(ENV, learner=learner))
-    trainer = T.make_trainer(config)
-    ts = T.init_train_state(trainer, 0)
+    trainer = rollout.make_trainer(config)
+    ts = rollout.init_train_state(trainer, 0)
     ts = ts._replace(weights=jnp.full_like(ts.weights, 0.01))
     states = trainer.reset(jnp.array([2.0, 9.0]))
     states = states._replace(learning=jnp.ones(2, bool))  # learn from the first decision on
@@ -119,8 +120,8 @@ def test_a_blown_up_robot_does_not_poison_the_shared_weights(rule):
 def test_serial_c_mujoco_trainer_learns_like_the_mjx_trainer():
     """Same model, controller and learner: one greedy trial from the same weights gives the same
     actions and nearly the same update; only float32 MJX vs float64 C contact physics differ."""
-    trainer = T.make_trainer(CONFIG)
-    ts = T.init_train_state(trainer, 0)
+    trainer = rollout.make_trainer(CONFIG)
+    ts = rollout.init_train_state(trainer, 0)
     w0 = jax.random.normal(jax.random.PRNGKey(5), ts.weights.shape) * 0.01
     ts = ts._replace(weights=w0)
     states = trainer.reset(jnp.array([4.0, 4.0]))
@@ -189,7 +190,7 @@ def test_bad_flags_give_one_line_and_exit_2(args, message):
 
 def test_set_changes_parameters_and_is_kept_in_the_config():
     """--set reaches the parameter table, the compiled robot and config.json (hence --resume)."""
-    args = T._parser().parse_args(
+    args = T.parser().parse_args(
         ["--set", "control.k_omega=0.5", "--set", "robot.wheel_mass=0.35"]
         + ["--set", "robot.leg_collisions=true", "--set", "control.k_omega=1.5"]  # last one wins
         + ["--set", "robot.integrator=Euler", "--set", "robot.contact_timeconst=0.02"]
@@ -209,7 +210,7 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
     # Fields with a flag of their own are refused, so that a run has one source for each.
     for text, flag in (("learner.temperature=0.1", "--temperature"), ("track.yaw=5", "--yaw-max")):
         with pytest.raises(T.UsageError, match=flag):
-            T.config_from_args(T._parser().parse_args(["--set", text]))
+            T.config_from_args(T.parser().parse_args(["--set", text]))
     # Values outside eq. (5)'s ranges, or a decision period of no whole number of 1 ms steps.
     for text, problem in (
         ("learner.gamma=1", r"gamma must lie in \[0, 1\)"),
@@ -221,7 +222,7 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
         ("learner.batch_update=median", "batch_update must be one of mean, sequential"),
     ):
         with pytest.raises(T.UsageError, match=problem):
-            T.config_from_args(T._parser().parse_args(["--set", text]))
+            T.config_from_args(T.parser().parse_args(["--set", text]))
 
 
 def test_out_that_is_a_file_is_refused(tmp_path):

@@ -14,9 +14,9 @@ never stalled. jaxlib 0.11 builds that parallel path out.
 The fix: on the CPU, lower ``cholesky`` to :func:`unrolled_cholesky`, the textbook
 column-by-column algorithm unrolled over the (static, small) matrix size, which XLA compiles
 into plain vector code, as fast as LAPACK for MJX's 19 × 19 matrices. GPUs keep cuSOLVER, and
-jaxlib >= 0.11 is left alone. :func:`install` runs when the package is imported, before
-anything is compiled; without JAX (``wheelleg_mjx.policy`` on a robot's own computer) it does
-nothing.
+jaxlib >= 0.11 is left alone. :func:`install` runs from :func:`wheelleg_mjx.configure_jax`,
+which every command line and the test suite call before anything is compiled; without JAX
+(``wheelleg_mjx.policy`` on a robot's own computer) it does nothing.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ import sys
 
 import numpy as np
 
-from wheelleg_mjx import symmetry
+from wheelleg_mjx import configure_jax, symmetry
 from wheelleg_mjx.env import EnvConfig, make_env
 from wheelleg_mjx.model.scenes import training_step_pose
 from wheelleg_mjx.serial import SerialRobot
@@ -46,6 +46,7 @@ def sample_states(trials: int, seconds: float, seed: int) -> tuple[np.ndarray, n
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_jax()
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--trials", type=int, default=8, help="random-action trials (default 8)")
     p.add_argument("--seconds", type=float, default=15.0, help="simulated seconds per trial")

@@ -16,18 +16,12 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import nrbf
+from wheelleg_mjx._mjx import mjx
 from wheelleg_mjx.model import scenes
 from wheelleg_mjx.params import ControlParams, LearnerParams, RobotParams
-
-# On NVIDIA GPUs JAX may compute float32 matrix products in TF32 (a 10-bit mantissa), coarse for
-# the mass-matrix and constraint solves of the physics. A precaution, so that GPU and CPU runs
-# integrate the same equations: full float32 products everywhere the package simulates. Its cost
-# in speed has not been measured against the default yet.
-jax.config.update("jax_default_matmul_precision", "highest")
 
 # Trial outcomes (EnvState.outcome).
 RUNNING, SUCCESS, LATERAL, TIPPED, TIMEOUT, BLOWUP = range(6)
@@ -130,10 +124,22 @@ class StepCarry(NamedTuple):
     reward_sum: jax.Array  # [] sum of eq. (4) over the decision's steps
 
 
+class Kinematics(NamedTuple):
+    """The fields of a robot's data that the trial rules read, under ``mjx.Data``'s names.
+
+    An ``mjx.Data`` has them; the serial trainer copies a C ``MjData``'s into one.
+    """
+
+    qpos: Any
+    qvel: Any
+    act: Any
+    xpos: Any
+
+
 class EnvState(NamedTuple):
     """One robot's trial."""
 
-    data: mjx.Data
+    data: mjx.Data  # or Kinematics, for the serial C-MuJoCo trainer
     carry: StepCarry
     yaw: jax.Array  # [] step yaw of this trial (deg)
     time: jax.Array  # [] seconds since the trial started
@@ -149,6 +155,7 @@ class Decision(NamedTuple):
     beta: jax.Array  # [] pivot angle at the end of the period
     terminal: jax.Array  # [] bool: the trial ended here and so did its returns (ends_returns)
     end_value: jax.Array  # [] V(s') of eq. (5) where terminal (end_value)
+    valid: jax.Array  # [] bool: the transition counts (learning, running, not blown up)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -361,24 +368,45 @@ def end_value(lp: LearnerParams, outcome: jax.Array) -> jax.Array:
     return jnp.where(failure, lp.failure_value, 0.0).astype(jnp.float32)
 
 
-def decide(env: Env, state: EnvState, action: jax.Array) -> tuple[EnvState, Decision]:
-    """Hold ``action`` (physical id) for one decision period of 1 ms physics steps (IV-A)."""
+def decide(
+    env: Env, state: EnvState, action: jax.Array, record: bool = False
+) -> tuple[EnvState, Decision] | tuple[EnvState, Decision, jax.Array]:
+    """Hold ``action`` (physical id) for one decision period of 1 ms physics steps (IV-A).
+
+    With ``record`` (static) it also returns the actuator commands of every step ``[n, nu]``.
+    """
     cfg = env.config
     mx = step_model(env, state.yaw)
 
     def step(c: tuple[mjx.Data, StepCarry], _):
-        d, carry, _ = physics_step(env, mx, action, *c)
-        return (d, carry), None
+        d, carry, ctrl = physics_step(env, mx, action, *c)
+        return (d, carry), (ctrl if record else None)
 
     carry0 = state.carry._replace(reward_sum=jnp.zeros((), jnp.float32))
-    (data, carry), _ = jax.lax.scan(
+    (data, carry), ctrls = jax.lax.scan(
         step,
         (state.data, carry0),
         None,
         length=cfg.physics_steps_per_decision,
         unroll=cfg.unroll,
     )
+    state, out = end_decision(env, state, data, carry)
+    return (state, out, ctrls) if record else (state, out)
+
+
+def end_decision(
+    env: Env, state: EnvState, data: Any, carry: StepCarry
+) -> tuple[EnvState, Decision]:
+    """A decision's bookkeeping once its physics has run: the trial's clock, the learning flag
+    (IV-C), the outcome and the transition it makes for eq. (5).
+
+    ``state`` is the trial before the decision; ``data`` (``mjx.Data`` or :class:`Kinematics`)
+    and ``carry`` after its physics steps, by MJX (:func:`decide`) or by C MuJoCo
+    (:mod:`wheelleg_mjx.serial`).
+    """
+    cfg = env.config
     speed = data.qvel[0]  # forward velocity of the chassis (world x)
+    before = state
     state = state._replace(
         data=data,
         carry=carry,
@@ -386,7 +414,8 @@ def decide(env: Env, state: EnvState, action: jax.Array) -> tuple[EnvState, Deci
         learning=state.learning | (speed >= cfg.learner.start_speed),
     )
     outcome = trial_outcome(env, state)
-    ended = (state.outcome == RUNNING) & (outcome != RUNNING)
+    running = before.outcome == RUNNING
+    ended = running & (outcome != RUNNING)
     terminal = ended & ends_returns(cfg.learner, outcome)
     state = state._replace(outcome=outcome)
     out = Decision(
@@ -395,5 +424,6 @@ def decide(env: Env, state: EnvState, action: jax.Array) -> tuple[EnvState, Deci
         beta=data.qpos[env.ix.pivot_q],
         terminal=terminal,
         end_value=end_value(cfg.learner, outcome),
+        valid=running & before.learning & (outcome != BLOWUP),
     )
     return state, out

@@ -17,7 +17,6 @@ trainer's own jitted control step), one case after another.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import functools
 import json
@@ -28,25 +27,22 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
-# mujoco.mjx prints notes about its optional backends on stdout; keep stdout for --json.
-with contextlib.redirect_stdout(sys.stderr):
-    from mujoco import mjx  # noqa: F401
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from wheelleg_mjx import controller as ctl  # noqa: E402
-from wheelleg_mjx import env as E  # noqa: E402
-from wheelleg_mjx.cli import (  # noqa: E402
+from wheelleg_mjx import configure_jax
+from wheelleg_mjx import controller as ctl
+from wheelleg_mjx import env as E
+from wheelleg_mjx.cli import (
     Parser,
     add_set_flag,
     apply_overrides,
     max_trial_time_error,
 )
-from wheelleg_mjx.model import scenes  # noqa: E402
-from wheelleg_mjx.policy import POLICY_FILENAME, Policy, load_policy  # noqa: E402
-from wheelleg_mjx.serial import SerialRobot, StepInfo  # noqa: E402
+from wheelleg_mjx.model import scenes
+from wheelleg_mjx.policy import POLICY_FILENAME, Policy, load_policy
+from wheelleg_mjx.serial import SerialRobot, StepInfo
 
 SCENES = ("training", "cylinder", "beams", "step")  # the scenes with an obstacle to cross
 BASELINES = ("regular", "random", "rule")
@@ -673,6 +669,7 @@ def config_with_flags(config: E.EnvConfig, args: argparse.Namespace) -> E.EnvCon
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_jax()
     p = _parser()
     args = p.parse_args(argv)
     try:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from wheelleg_mjx import configure_jax
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
 from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides
@@ -260,6 +261,7 @@ def _yaw(text: str) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_jax()
     p = Parser(prog="python -m wheelleg_mjx.experiments", description=__doc__)
     p.add_argument(
         "--seconds",

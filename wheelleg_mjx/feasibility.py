@@ -39,10 +39,11 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
+from wheelleg_mjx import configure_jax
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
+from wheelleg_mjx._mjx import mjx
 from wheelleg_mjx.cli import Parser, apply_overrides
 from wheelleg_mjx.experiments import NO_REAR, force_rule
 from wheelleg_mjx.model import scenes
@@ -460,6 +461,7 @@ def _yaws(text: str) -> tuple[float, ...]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_jax()
     p = Parser(prog="python -m wheelleg_mjx.feasibility", description=__doc__.splitlines()[0])
     p.add_argument(
         "--set",

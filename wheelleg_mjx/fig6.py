@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from wheelleg_mjx import configure_jax
 from wheelleg_mjx import evaluate as ev
 from wheelleg_mjx.cli import Parser, max_trial_time_error
 
@@ -203,6 +204,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_jax()
     p = _parser()
     args = p.parse_args(argv)
     try:

@@ -186,7 +186,7 @@ def apply_td_update(
 
 # ----------------------------------------------------------------------------- the agent
 # The two steps of one decision, for a batch of B robots sharing one Q-function. The MJX
-# trainer (wheelleg_mjx.train) and the serial C-MuJoCo trainer (wheelleg_mjx.serial) both call
+# trainer (wheelleg_mjx.rollout) and the serial C-MuJoCo trainer (wheelleg_mjx.serial) both call
 # these, so both learn with the same equations.
 
 
@@ -243,77 +243,66 @@ def persist(
     return a_sym.astype(jnp.int32), a_phys, hold_left
 
 
+class LearnerState(NamedTuple):
+    """The shared Q-function and what its updates depend on."""
+
+    weights: jax.Array  # [N, 7] NRBF weights
+    opt_state: optax.OptState  # optax state (the injected learning rate α)
+    trials_done: jax.Array  # [] int32, completed trials (α follows them, not the update count)
+
+
+class Transition(NamedTuple):
+    """B transitions (s, a, R, s') of one decision, as eqs. (5) and (9) read them."""
+
+    s: jax.Array  # [B, 4] eq. (7) state where the action was chosen (select_actions)
+    q: jax.Array  # [B, 7] Q(s, ·) then (select_actions)
+    a_sym: jax.Array  # [B] symmetric-frame action
+    reward: jax.Array  # [B] eq. (4) averaged over the period
+    fx_next: jax.Array  # [B, 4] filtered forces at the end of the period
+    beta_next: jax.Array  # [B] pivot angle at the end of the period
+    terminal: jax.Array  # [B] bool: the returns end at s'
+    valid: jax.Array  # [B] bool: which transitions count
+    end_value: jax.Array  # [B] V(s') of a terminal transition (td_error)
+
+
 def q_learning_step(
     p: LearnerParams,
     grid: Grid,
     optimizer: optax.GradientTransformation,
-    weights: jax.Array,
-    opt_state: optax.OptState,
-    trials_done: jax.Array,
-    s: jax.Array,
-    q: jax.Array,
-    a_sym: jax.Array,
-    reward: jax.Array,
-    fx_next: jax.Array,
-    beta_next: jax.Array,
-    terminal: jax.Array,
-    valid: jax.Array,
-    end_value: jax.Array | float = 0.0,
-) -> tuple[jax.Array, optax.OptState]:
-    """Update the shared weights from B transitions (s, a, R, s'), eqs. (5) and (9).
+    learner: LearnerState,
+    t: Transition,
+) -> LearnerState:
+    """Update the shared weights from B transitions ``t``, eqs. (5) and (9).
 
-    s ``[B, 4]`` and q ``[B, 7]`` from :func:`select_actions`, a_sym ``[B]``, reward ``[B]``
-    (eq. 4 averaged over the period), fx_next ``[B, 4]`` and beta_next ``[B]`` at the end of the
-    period, terminal ``[B]`` (the returns end at s'), valid ``[B]`` (which transitions count),
-    end_value ``[B]`` or scalar (V(s') of a terminal transition, :func:`td_error`).
-    α comes from the number of completed trials (optax schedule). ``p.batch_update`` picks how
-    the B transitions combine (:func:`batched_increment` for "mean",
-    :func:`sequential_q_learning` for "sequential"); with B = 1 both are eq. (9) exactly.
-    Returns (weights, opt_state).
+    α comes from ``learner.trials_done`` (optax schedule). ``p.batch_update`` picks how the B
+    transitions combine (:func:`batched_increment` for "mean", :func:`sequential_q_learning`
+    for "sequential"); with B = 1 both are eq. (9) exactly. ``trials_done`` is returned as it
+    came: the caller counts the trials.
     """
-    s_next = symmetry.symmetric_state(fx_next, beta_next, p.nu, xp=jnp)
+    s_next = symmetry.symmetric_state(t.fx_next, t.beta_next, p.nu, xp=jnp)
     if p.batch_update == "sequential":
-        return sequential_q_learning(
-            p,
-            grid,
-            optimizer,
-            weights,
-            opt_state,
-            trials_done,
-            s,
-            a_sym,
-            reward,
-            s_next,
-            terminal,
-            valid,
-            end_value,
-        )
-    q_next = q_values(weights, s_next, grid)
-    q_sa = jnp.take_along_axis(q, a_sym[:, None], axis=-1)[:, 0]
-    delta = td_error(reward, q_sa, q_next, p.gamma, terminal, end_value)  # eq. (5)
-    inc = batched_increment(features(s, grid), a_sym, delta, valid)  # eq. (9), batched rule
-    return apply_td_update(optimizer, opt_state, weights, inc, trials_done, p)
+        return sequential_q_learning(p, grid, optimizer, learner, t, s_next)
+    w = learner.weights
+    q_next = q_values(w, s_next, grid)
+    q_sa = jnp.take_along_axis(t.q, t.a_sym[:, None], axis=-1)[:, 0]
+    delta = td_error(t.reward, q_sa, q_next, p.gamma, t.terminal, t.end_value)  # eq. (5)
+    inc = batched_increment(features(t.s, grid), t.a_sym, delta, t.valid)  # eq. (9), batched
+    w, opt_state = apply_td_update(optimizer, learner.opt_state, w, inc, learner.trials_done, p)
+    return learner._replace(weights=w, opt_state=opt_state)
 
 
 def sequential_q_learning(
     p: LearnerParams,
     grid: Grid,
     optimizer: optax.GradientTransformation,
-    weights: jax.Array,
-    opt_state: optax.OptState,
-    trials_done: jax.Array,
-    s: jax.Array,
-    a_sym: jax.Array,
-    reward: jax.Array,
+    learner: LearnerState,
+    t: Transition,
     s_next: jax.Array,
-    terminal: jax.Array,
-    valid: jax.Array,
-    end_value: jax.Array | float = 0.0,
-) -> tuple[jax.Array, optax.OptState]:
-    """Eqs. (5) and (9) applied to B transitions one after another, robot 0 first.
+) -> LearnerState:
+    """Eqs. (5) and (9) applied to B transitions ``t`` one after another, robot 0 first.
 
-    s, s_next ``[B, 4]`` (eq. 7 states), a_sym, reward, terminal, valid ``[B]``, end_value
-    ``[B]`` or scalar (as in :func:`q_learning_step`). Transition b
+    s_next ``[B, 4]``: the eq. (7) states at the end of the period (``t.fx_next`` and
+    ``t.beta_next`` are not read; ``t.q`` neither). Transition b
     is the single-robot update of :func:`q_learning_step` against the weights that
     transitions 0 … b−1 left: Q(s_b, a_b) and max Q(s'_b, ·) are evaluated then, not when the
     actions were chosen. This is the paper's algorithm with B trials' experience interleaved
@@ -321,9 +310,10 @@ def sequential_q_learning(
     weights before it), so that B robots make B updates per decision, as B trials run one
     after another would, where the "mean" rule makes one. All B use α(trials_done). Invalid
     transitions change nothing, even with non-finite entries. A ``lax.scan`` over the batch:
-    it costs B small sequential steps per decision. Returns (weights, opt_state).
+    it costs B small sequential steps per decision.
     """
-    phi, phi_next = features(s, grid), features(s_next, grid)  # [B, N]; independent of w
+    phi, phi_next = features(t.s, grid), features(s_next, grid)  # [B, N]; independent of w
+    trials_done = learner.trials_done
 
     def one(carry, x):
         w, st = carry
@@ -334,7 +324,8 @@ def sequential_q_learning(
         inc = batched_increment(phi_b[None], a[None], delta, ok[None])  # eq. (9), B = 1
         return apply_td_update(optimizer, st, w, inc, trials_done, p), None
 
-    end_value = jnp.broadcast_to(jnp.asarray(end_value, reward.dtype), reward.shape)
-    xs = (phi, phi_next, a_sym, reward, terminal, valid, end_value)
-    (weights, opt_state), _ = jax.lax.scan(one, (weights, opt_state), xs)
-    return weights, opt_state
+    end_value = jnp.broadcast_to(jnp.asarray(t.end_value, t.reward.dtype), t.reward.shape)
+    xs = (phi, phi_next, t.a_sym, t.reward, t.terminal, t.valid, end_value)
+    init = (learner.weights, learner.opt_state)
+    (weights, opt_state), _ = jax.lax.scan(one, init, xs)
+    return learner._replace(weights=weights, opt_state=opt_state)

@@ -28,6 +28,7 @@ from typing import Any, NamedTuple  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from wheelleg_mjx import configure_jax  # noqa: E402
 from wheelleg_mjx import controller as ctl  # noqa: E402
 from wheelleg_mjx import evaluate as ev  # noqa: E402
 from wheelleg_mjx.cli import Parser, add_set_flag  # noqa: E402
@@ -226,6 +227,7 @@ def _parser() -> Parser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_jax()
     p = _parser()
     args = p.parse_args(argv)
     try:

@@ -19,14 +19,16 @@ mode, III-A).
     python -m wheelleg_mjx.reproduce --seeds 4 --temperatures 0.01,0.003,0.001
 
 Writes ``results.json`` in the output folder after every round (per run and round: the training
-round's outcomes, reward and α; greedy success per run and per yaw) and orbax checkpoints of the
-stacked training state; ``--resume DIR`` continues an interrupted reproduction.
+round's outcomes, reward and α; greedy success per run and per yaw), ``learning_curve.png`` and
+orbax checkpoints of the stacked training state; ``--resume DIR`` continues an interrupted
+reproduction. Each run also writes what ``train`` writes (``config.json``, ``metrics.jsonl``,
+``checkpoints/``, ``policy.npz``) into ``runs/<NN>-t<T>-seed<S>/``: the loop is
+:mod:`wheelleg_mjx.runner`'s, shared with ``train``.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import math
@@ -36,26 +38,38 @@ import time
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
+from wheelleg_mjx import configure_jax
 from wheelleg_mjx import env as E
 from wheelleg_mjx import train as T
+from wheelleg_mjx.rollout import (
+    RoundMetrics,
+    TrainConfig,
+    TrainState,
+    compiled_rounds,
+    evaluation_yaws,
+    make_trainer,
+)
+from wheelleg_mjx.runner import (
+    CHECKPOINT_DIR,
+    Run,
+    UsageError,
+    checkpointer,
+    mean_sd,
+    regular_share,
+    train_runs,
+)
 
 RESULTS_FILE = "results.json"
 CURVE_FILE = "learning_curve.png"
+WEIGHTS_FILE = "weights.npy"  # every run's final weights, stacked [R, 375, 7]
 YAW_BINS = 3  # the greedy evaluation's yaws are reported in this many equal bins
 
-
-@dataclasses.dataclass(frozen=True)
-class Run:
-    """One independent training run of a reproduction."""
-
-    temperature: float
-    seed: int
+__all__ = ["Run", "make_runs", "mirrored", "reproduce", "main"]
 
 
-def mirrored(config: T.TrainConfig) -> T.TrainConfig:
+def mirrored(config: TrainConfig) -> TrainConfig:
     """The same run on the mirrored training track (block before the left wheels)."""
     track = dataclasses.replace(config.env.track, mirror=not config.env.track.mirror)
     return dataclasses.replace(config, env=dataclasses.replace(config.env, track=track))
@@ -64,37 +78,6 @@ def mirrored(config: T.TrainConfig) -> T.TrainConfig:
 def make_runs(temperatures: list[float], first_seed: int, seeds: int) -> list[Run]:
     """Every temperature with seeds first_seed … first_seed + seeds − 1, temperature-major."""
     return [Run(float(t), first_seed + i) for t in temperatures for i in range(seeds)]
-
-
-def stacked_states(trainer: T.Trainer, runs: list[Run]) -> T.TrainState:
-    """The runs' initial training states, stacked along a leading axis."""
-    states = [T.init_train_state(trainer, r.seed) for r in runs]
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *states)
-
-
-_COMPILED: dict[tuple[int, int], Any] = {}
-
-
-def compiled_run_rounds(trainer: T.Trainer, ts: T.TrainState) -> Any:
-    """The trainer's round ``vmap``-ped over the leading run axis of ``ts`` and of the
-    temperatures, compiled once per program and number of runs. One program serves training
-    and the greedy evaluation."""
-    n = int(ts.round.shape[0])
-    k = (id(trainer.run_rounds), n)
-    if k not in _COMPILED:
-        rounds = jax.jit(jax.vmap(trainer.run_rounds, in_axes=(0, 0, None, None)))
-        _COMPILED[k] = rounds.lower(ts, jnp.zeros(n, jnp.float32), True, False).compile()
-    return _COMPILED[k]
-
-
-@contextlib.contextmanager
-def _progress_over(runs: int):
-    """One progress line per report for all runs (the callback runs once per run)."""
-    T.PROGRESS.group = runs
-    try:
-        yield
-    finally:
-        T.PROGRESS.group = 1
 
 
 def greedy_summary(outcomes: np.ndarray, yaws: np.ndarray, yaw_max: float) -> dict[str, Any]:
@@ -122,11 +105,6 @@ def greedy_summary(outcomes: np.ndarray, yaws: np.ndarray, yaw_max: float) -> di
     }
 
 
-def _mean_sd(xs: list[float]) -> str:
-    a = np.asarray(xs, float)
-    return f"{a.mean():.1%} ± {a.std():.1%}"
-
-
 def _by_temperature(runs: list[Run], values: list[float]) -> dict[float, list[float]]:
     groups: dict[float, list[float]] = {}
     for r, v in zip(runs, values, strict=True):
@@ -134,8 +112,23 @@ def _by_temperature(runs: list[Run], values: list[float]) -> dict[float, list[fl
     return groups
 
 
+def _side_summary(first: RoundMetrics, config: TrainConfig) -> dict[str, Any]:
+    """The greedy summary of one side from its evaluation round's metrics (stacked over runs)."""
+    first = jax.tree.map(np.asarray, first)
+    yaws = evaluation_yaws(config.env.yaw_max, config.num_envs)
+    summary = greedy_summary(first.final_outcomes, yaws, config.env.yaw_max)
+    summary["mean_progress_m_per_run"] = [float(x) for x in first.progress_sum / len(yaws)]
+    summary["mean_reward_per_run"] = [
+        float(r) / max(int(u), 1) for r, u in zip(first.reward_sum, first.updates, strict=True)
+    ]
+    summary["regular_share_away_from_obstacles_per_run"] = [
+        regular_share(c) for c in first.free_action_counts
+    ]
+    return summary
+
+
 def reproduce(
-    config: T.TrainConfig,
+    config: TrainConfig,
     runs: list[Run],
     out: pathlib.Path,
     resume: bool = False,
@@ -144,10 +137,10 @@ def reproduce(
     """Train the independent ``runs`` of ``config`` at once, then evaluate each greedily.
 
     ``config.env.learner.temperature`` and ``config.seed`` are ignored: each run has its own.
+    The training is :func:`wheelleg_mjx.runner.train_runs`; this adds the summary over runs
+    (``results.json``), the greedy evaluation on the mirrored track and the learning curve.
     """
     out = pathlib.Path(out)
-    trainer = T.make_trainer(config)
-    ts = stacked_states(trainer, runs)
     results: dict[str, Any] = {
         "config": config.to_json(),
         "runs": [dataclasses.asdict(r) for r in runs],
@@ -155,40 +148,26 @@ def reproduce(
         "rounds": [],
     }
     if resume:
-        ts = T.restore_checkpoint(out, ts)
-        results = json.loads((out / RESULTS_FILE).read_text())
-        results["rounds"] = results["rounds"][: int(ts.round[0])]
-        log(f"resumed {len(runs)} runs at round {int(ts.round[0])}")
-    out.mkdir(parents=True, exist_ok=True)
-    mngr = T._checkpointer(out)
-    temperatures = jnp.asarray([r.temperature for r in runs], jnp.float32)
-    greedy_t = jnp.zeros(len(runs), jnp.float32)
-    steps_per_run = config.physics_steps_per_round
+        if (out / RESULTS_FILE).is_file():
+            results = json.loads((out / RESULTS_FILE).read_text())
+        rounds = _checkpointed_rounds(out)
+        results["rounds"] = results["rounds"][:rounds]
+    greedy_t = np.zeros(len(runs), np.float32)
 
     def save() -> None:
+        out.mkdir(parents=True, exist_ok=True)
         (out / RESULTS_FILE).write_text(json.dumps(results, indent=1))
 
-    mirror_trainer = T.make_trainer(mirrored(config))
+    def on_round(ts: TrainState, rows: list[dict[str, Any]], seconds: float) -> None:
+        results["rounds"].append({"per_run": rows, "seconds": seconds})
+        save()
 
-    def greedy_side(compiled_side, ts: T.TrainState) -> dict[str, Any]:
-        yaws = T.evaluation_yaws(config.env.yaw_max, config.num_envs)
-        # evaluate=True: the step at B evenly spaced yaws; t = 0 and no learning: greedy
-        _, m = compiled_side(ts, greedy_t, False, True)
-        first = jax.tree.map(lambda x: np.asarray(x[:, 0]), m)  # the call's first round
-        summary = greedy_summary(first.final_outcomes, yaws, config.env.yaw_max)
-        summary["mean_progress_m_per_run"] = [float(x) for x in first.progress_sum / len(yaws)]
-        summary["mean_reward_per_run"] = [
-            float(r) / max(int(u), 1) for r, u in zip(first.reward_sum, first.updates, strict=True)
-        ]
-        summary["regular_share_away_from_obstacles_per_run"] = [
-            T.regular_share(c) for c in first.free_action_counts
-        ]
-        return summary
-
-    def greedy(ts: T.TrainState) -> dict[str, Any]:
+    def on_eval(ts: TrainState, first: RoundMetrics, final: bool, seconds: float) -> None:
         t = time.perf_counter()
-        summary = greedy_side(compiled, ts)
-        summary["mirrored"] = greedy_side(compiled_run_rounds(mirror_trainer, ts), ts)
+        summary = _side_summary(first, config)
+        mirror = compiled_rounds(make_trainer(mirrored(config)), len(runs))
+        _, m = mirror(ts, greedy_t, False, True)  # evaluate=True: B evenly spaced yaws
+        summary["mirrored"] = _side_summary(jax.tree.map(lambda x: x[:, 0], m), config)
         summary["success_rate_both_sides_per_run"] = [
             (a + b) / 2
             for a, b in zip(
@@ -198,8 +177,13 @@ def reproduce(
             )
         ]
         summary["trials_done_per_run"] = [int(x) for x in ts.trials_done]
-        summary["seconds"] = time.perf_counter() - t
-        return summary
+        summary["seconds"] = seconds + time.perf_counter() - t
+        if final:
+            results["greedy"] = summary
+        else:
+            results["rounds"][-1]["greedy"] = summary
+            report(summary, "    ")
+        save()
 
     def report(g: dict[str, Any], indent: str = "  ") -> None:
         for key, label in (
@@ -207,67 +191,37 @@ def reproduce(
             ("success_rate_both_sides_per_run", "both mirror sides"),
         ):
             for temp, rates in _by_temperature(runs, g[key]).items():
-                log(f"{indent}t = {temp:g}: {label} {_mean_sd(rates)} over {len(rates)} seeds")
+                log(f"{indent}t = {temp:g}: {label} {mean_sd(rates)} over {len(rates)} seeds")
         shares = [
             x if x is not None else float("nan")
             for x in g["regular_share_away_from_obstacles_per_run"]
         ]
         for temp, vals in _by_temperature(runs, shares).items():
-            log(f"{indent}t = {temp:g}: action 1 away from the obstacles {_mean_sd(vals)}")
+            log(f"{indent}t = {temp:g}: action 1 away from the obstacles {mean_sd(vals)}")
 
-    with _progress_over(len(runs)):
-        t0 = time.perf_counter()
-        compiled = compiled_run_rounds(trainer, ts)
-        log(
-            f"compiled {len(runs)} runs × {config.num_envs} robots in "
-            f"{time.perf_counter() - t0:.1f} s ({jax.devices()[0].platform})"
-        )
-        while int(ts.round[0]) < config.rounds:
-            t = time.perf_counter()
-            ts, m = compiled(ts, temperatures, True, False)
-            jax.block_until_ready(ts.weights)
-            dt = time.perf_counter() - t
-            for r in range(config.rounds_per_call):
-                per_run = [
-                    T._metrics_row(
-                        "train",
-                        jax.tree.map(lambda x, i=i: x[i], ts),
-                        jax.tree.map(lambda x, i=i, r=r: x[i, r], m),
-                        dt / config.rounds_per_call,
-                        steps_per_run,
-                    )
-                    for i in range(len(runs))
-                ]
-                results["rounds"].append({"per_run": per_run, "seconds": dt})
-            log(
-                f"[round {int(ts.round[0])}/{config.rounds}] {len(runs)} runs | training "
-                f"success {_mean_sd([r['success_rate'] for r in per_run])} | "
-                f"{len(runs) * steps_per_run * config.rounds_per_call / dt / 1e6:.3f} M steps/s"
-            )
-            if not bool(jnp.all(jnp.isfinite(ts.weights))):
-                raise RuntimeError("the weights stopped being finite; this is a bug")
-            if config.eval_every and int(ts.round[0]) % config.eval_every == 0:
-                results["rounds"][-1]["greedy"] = greedy(ts)
-                report(results["rounds"][-1]["greedy"], "    ")
-            T.save_checkpoint(mngr, ts, step=int(ts.round[0]))
-            save()
-
-        results["greedy"] = greedy(ts)
-        save()
-    np.save(out / "weights.npy", np.asarray(ts.weights))
+    ts = train_runs(config, runs, out, resume=resume, log=log, progress_fn=on_round,
+                    eval_fn=on_eval)  # fmt: skip
+    np.save(out / WEIGHTS_FILE, np.asarray(ts.weights))
     g = results["greedy"]
     log(f"greedy evaluation ({config.num_envs} yaws in [0, {config.env.yaw_max}]°):")
     report(g)
     for b in g["by_yaw"]:
         lo, hi = b["yaw_deg"]
         for temp, rates in _by_temperature(runs, b["success_rate_per_run"]).items():
-            log(f"  yaw {lo:4.1f}–{hi:4.1f}°, t = {temp:g}: {_mean_sd(rates)}")
+            log(f"  yaw {lo:4.1f}–{hi:4.1f}°, t = {temp:g}: {mean_sd(rates)}")
     log(f"results in {out / RESULTS_FILE}")
     if plot_learning_curve(results, out / CURVE_FILE):
         log(f"learning curve in {out / CURVE_FILE}")
     else:
         log("no learning curve: matplotlib is missing (pip install -e '.[plot]')")
     return results
+
+
+def _checkpointed_rounds(out: pathlib.Path) -> int:
+    """The round of the last stacked checkpoint in ``out`` (0 if none)."""
+    if not (out / CHECKPOINT_DIR).is_dir():
+        return 0
+    return checkpointer(out).latest_step() or 0
 
 
 def learning_curve(results: dict[str, Any]) -> dict[float, dict[str, np.ndarray]]:
@@ -348,18 +302,18 @@ def parse_temperatures(text: str) -> list[float]:
     try:
         values = [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
-        raise T.UsageError(
+        raise UsageError(
             f"--temperatures must be comma-separated numbers, got {text!r}"
         ) from None
     if not values or not all(math.isfinite(v) and v >= 0 for v in values):
-        raise T.UsageError(f"--temperatures must be numbers >= 0, got {text!r}")
+        raise UsageError(f"--temperatures must be numbers >= 0, got {text!r}")
     if len(set(values)) != len(values):
-        raise T.UsageError(f"--temperatures repeats a value: {text!r}")
+        raise UsageError(f"--temperatures repeats a value: {text!r}")
     return values
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = T._parser()
+    p = T.parser()
     p.prog = "python -m wheelleg_mjx.reproduce"
     p.description = (
         "Train many independent runs of the paper's learner (seeds × temperatures) at once on "
@@ -383,20 +337,21 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    configure_jax()
     try:
         if args.seeds <= 0:
-            raise T.UsageError(f"--seeds must be a positive integer, got {args.seeds}")
+            raise UsageError(f"--seeds must be a positive integer, got {args.seeds}")
         if args.resume is not None:
             out = args.resume
             if not (out / RESULTS_FILE).is_file():
-                raise T.UsageError(f"--resume {out}: no {RESULTS_FILE} there")
+                raise UsageError(f"--resume {out}: no {RESULTS_FILE} there")
             try:
                 saved = json.loads((out / RESULTS_FILE).read_text())
-                config = T.TrainConfig.from_json(saved["config"])
+                config = TrainConfig.from_json(saved["config"])
                 runs = [Run(**r) for r in saved["runs"]]
             except (ValueError, KeyError, TypeError) as e:
-                raise T.UsageError(f"--resume {out}: unreadable {RESULTS_FILE} ({e})") from None
-            if args.trials != T.TrainConfig().trials:
+                raise UsageError(f"--resume {out}: unreadable {RESULTS_FILE} ({e})") from None
+            if args.trials != TrainConfig().trials:
                 config = dataclasses.replace(config, trials=args.trials)
         else:
             config = T.config_from_args(args)
@@ -408,9 +363,9 @@ def main(argv: list[str] | None = None) -> int:
             runs = make_runs(temperatures, args.seed, args.seeds)
             out = args.out or pathlib.Path("runs") / f"reproduce-{time.strftime('%Y%m%d-%H%M%S')}"
             if (out / RESULTS_FILE).exists():
-                raise T.UsageError(f"--out {out} already holds a reproduction; use --resume {out}")
+                raise UsageError(f"--out {out} already holds a reproduction; use --resume {out}")
         reproduce(config, runs, out, resume=args.resume is not None)
-    except T.UsageError as e:
+    except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

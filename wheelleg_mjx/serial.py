@@ -20,9 +20,9 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from wheelleg_mjx import configure_jax, nrbf
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
-from wheelleg_mjx import nrbf
 from wheelleg_mjx.cli import (
     Parser,
     add_learner_flags,
@@ -135,7 +135,7 @@ class SerialTrainer:
         self._select = jax.jit(lambda *a: nrbf.select_actions(lp, self.grid, *a))
         self._persist = jax.jit(lambda *a: nrbf.persist(lp, *a))
         self._learn = jax.jit(lambda *a: nrbf.q_learning_step(lp, self.grid, self.optimizer, *a))
-        self._outcome = jax.jit(lambda state: E.trial_outcome(self.env, state))
+        self._end_decision = jax.jit(lambda *a: E.end_decision(self.env, *a))
 
     def _set_yaw(self, yaw: float) -> None:
         m = self.robot.m
@@ -145,71 +145,53 @@ class SerialTrainer:
 
     def trial(self, temperature: float, yaw: float | None = None) -> dict[str, Any]:
         """Run one trial (learning as it goes); returns its outcome and reward."""
-        cfg, lp, r = self.env.config, self.env.config.learner, self.robot
+        cfg, r = self.env.config, self.robot
         self.key, k_yaw, k_act = jax.random.split(self.key, 3)
         if yaw is None:
             yaw = float(jax.random.uniform(k_yaw, (), minval=0.0, maxval=cfg.yaw_max))
         self._set_yaw(yaw)
         r.reset()
-        learning, time_s, outcome, rewards, actions = False, 0.0, E.RUNNING, [], []
+        # The trial's state as the MJX environment keeps it, with the C data's kinematics.
+        state = E.EnvState(
+            data=self._kinematics(),
+            carry=r.carry,
+            yaw=jnp.float32(yaw),
+            time=jnp.zeros((), jnp.float32),
+            learning=jnp.zeros((), bool),
+            outcome=jnp.int32(E.RUNNING),
+        )
+        rewards, actions = [], []
         prev_a, hold = jnp.asarray([-1], jnp.int32), jnp.asarray([0], jnp.int32)
+        t = jnp.float32(temperature)
         for k in range(cfg.decisions_per_trial):
-            beta = r.d.qpos[r.ix.pivot_q]
+            beta = jnp.asarray([r.d.qpos[r.ix.pivot_q]])
+            learning = state.learning[None]
+            key = jax.random.fold_in(k_act, k)
             a_sym, a_phys, s, q = self._select(
-                self.weights,
-                r.carry.fx[None],
-                jnp.asarray([beta]),
-                jnp.asarray([learning]),
-                jax.random.fold_in(k_act, k),
-                jnp.float32(temperature),
+                self.weights, state.carry.fx[None], beta, learning, key, t
             )
-            a_sym, a_phys, hold = self._persist(
-                a_sym,
-                a_phys,
-                jnp.asarray([beta]),
-                prev_a,
-                hold,
-                jnp.asarray([learning]),
-                jnp.float32(temperature),
-            )
+            a_sym, a_phys, hold = self._persist(a_sym, a_phys, beta, prev_a, hold, learning, t)
             prev_a = a_phys
             info = r.decide(int(a_phys[0]))
             self.physics_steps += cfg.physics_steps_per_decision
-            was_learning = learning
-            time_s += lp.decision_period
-            learning = learning or r.d.qvel[0] >= lp.start_speed
-            d = r.d
-            state = E.EnvState(
-                data=_Arrays(d.qpos, d.qvel, d.act, d.xpos),
-                carry=None,
-                yaw=jnp.float32(yaw),
-                time=jnp.float32(time_s),
-                learning=jnp.asarray(learning),
-                outcome=jnp.int32(E.RUNNING),
+            state, dec = self._end_decision(state, self._kinematics(), r.carry)
+            learner = nrbf.LearnerState(
+                self.weights, self.opt_state, jnp.int32(self.trials_done)
             )
-            outcome = int(self._outcome(state))
-            valid = was_learning and outcome != E.BLOWUP
-            terminal = bool(E.ends_returns(lp, outcome))
-            self.weights, self.opt_state = self._learn(
-                self.weights,
-                self.opt_state,
-                jnp.int32(self.trials_done),
-                s,
-                q,
-                a_sym,
-                jnp.asarray([info.reward], jnp.float32),
-                jnp.asarray(info.fx)[None],
-                jnp.asarray([info.beta], jnp.float32),
-                jnp.asarray([terminal]),
-                jnp.asarray([valid]),
-                E.end_value(lp, jnp.int32(outcome))[None],
+            batch = jax.tree.map(lambda x: jnp.asarray(x)[None], dec)  # B = 1
+            transition = nrbf.Transition(
+                s, q, a_sym, batch.reward, batch.fx, batch.beta, batch.terminal, batch.valid,
+                batch.end_value,
             )
-            if valid:
+            learner = self._learn(learner, transition)
+            self.weights, self.opt_state = learner.weights, learner.opt_state
+            if bool(dec.valid):
                 rewards.append(info.reward)
                 actions.append(int(a_phys[0]))
-            if outcome != E.RUNNING:
+            if int(state.outcome) != E.RUNNING:
                 break
         self.trials_done += 1
+        outcome = int(state.outcome)
         return {
             "outcome": E.OUTCOME_NAMES[outcome if outcome else E.TIMEOUT],
             "mean_reward": float(np.mean(rewards)) if rewards else 0.0,
@@ -217,18 +199,14 @@ class SerialTrainer:
             "actions": actions,
         }
 
-
-class _Arrays(NamedTuple):
-    """The fields of a C MjData that the trial rules read, under mjx.Data's names."""
-
-    qpos: Any
-    qvel: Any
-    act: Any
-    xpos: Any
+    def _kinematics(self) -> E.Kinematics:
+        d = self.robot.d
+        return E.Kinematics(d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.xpos.copy())
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m wheelleg_mjx.serial``: the paper's own setting, one trial after another."""
+    configure_jax()
     p = Parser(
         prog="python -m wheelleg_mjx.serial",
         description="Serial Q-learning in C MuJoCo on one CPU core (the paper's setting): one "
