@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from wheelleg_mjx._mjx import mjx
-from wheelleg_mjx.model import LEG_NAMES, TrainingSpec, batch_step_yaw, load_scene
+from wheelleg_mjx.model import LEG_NAMES, TrainingSpec, batch_step_yaw, load_scene, scenes
 from wheelleg_mjx.params import RobotParams, parameter_table_markdown
 
 P = RobotParams()
@@ -206,6 +206,6 @@ def test_mirror_swaps_sides():
 
 def test_parameter_docs_are_generated_from_the_table():
     path = pathlib.Path(__file__).parents[1] / "docs" / "parameters.md"
-    assert path.read_text() == parameter_table_markdown(), (
+    assert path.read_text() == parameter_table_markdown(scenes.DOCUMENTED_CLASSES), (
         "docs/parameters.md is stale: python -m wheelleg_mjx.params > docs/parameters.md"
     )

@@ -137,16 +137,40 @@ def init_controller_state() -> ControllerState:
     return ControllerState(beta_ref=jnp.zeros((), jnp.float32))
 
 
-def _quat_to_mat(q: jax.Array) -> jax.Array:
+def _quat_to_mat(q: jax.Array, xp: Any = jnp) -> jax.Array:
     """Rotation matrix [3, 3] of a unit quaternion (w, x, y, z)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.array(
+    return xp.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
             [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def _chassis_frame(quat: Any, beta: Any, xp: Any = jnp) -> tuple[Any, Any]:
+    """(chassis rotation [3, 3], Rz(β/2) [3, 3]) from the free joint's quaternion and β.
+
+    The chassis frame is the rear half's frame turned by β/2: the mean of the two halves.
+    """
+    c, s = xp.cos(beta / 2), xp.sin(beta / 2)
+    rz = xp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return _quat_to_mat(quat, xp) @ rz, rz
+
+
+def _roll_pitch_of(rot: Any, xp: Any = jnp) -> tuple[Any, Any]:
+    pitch = xp.arcsin(xp.clip(-rot[2, 0], -1.0, 1.0))
+    roll = xp.arctan2(rot[2, 1], rot[2, 2])
+    return roll, pitch
+
+
+def roll_pitch(quat: Any, beta: Any, xp: Any = jnp) -> tuple[Any, Any]:
+    """(roll, pitch) of the chassis mean frame (rad), as :func:`sense` reports them.
+
+    ``xp`` is ``jax.numpy`` or ``numpy`` (for a C-MuJoCo loop that reads them every step).
+    """
+    return _roll_pitch_of(_chassis_frame(quat, beta, xp)[0], xp)
 
 
 def sense(ix: RobotIndex, qpos: Any, qvel: Any, act: Any) -> Sensors:
@@ -157,12 +181,8 @@ def sense(ix: RobotIndex, qpos: Any, qvel: Any, act: Any) -> Sensors:
     theta_b_dot = qvel[np.array(ix.hip_v)]
     theta_c_dot = theta_b_dot + qvel[np.array(ix.knee_v)]
     beta = qpos[ix.pivot_q]
-    # The chassis frame is the rear half's frame turned by β/2: the mean of the two halves.
-    c, s = jnp.cos(beta / 2), jnp.sin(beta / 2)
-    rz = jnp.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    rot = _quat_to_mat(qpos[3:7]) @ rz
-    pitch = jnp.arcsin(jnp.clip(-rot[2, 0], -1.0, 1.0))
-    roll = jnp.arctan2(rot[2, 1], rot[2, 2])
+    rot, rz = _chassis_frame(qpos[3:7], beta)
+    roll, pitch = _roll_pitch_of(rot)
     omega = rz.T @ qvel[3:6]  # the free joint's angular velocity is in the rear-half frame
     return Sensors(
         theta_b=theta_b,

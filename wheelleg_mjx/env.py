@@ -255,10 +255,8 @@ def step_model(env: Env, yaw: jax.Array) -> Any:
     """The MJX model of the track with the step turned by ``yaw`` degrees (traced)."""
     if env.scene is not None:
         return env.mx
-    pos, quat = scenes.training_step_pose(env.config.track, yaw, env.config.robot, xp=jnp)
-    return env.mx.replace(
-        geom_pos=env.mx.geom_pos.at[env.step_geom].set(pos),
-        geom_quat=env.mx.geom_quat.at[env.step_geom].set(quat),
+    return scenes.pose_training_step(
+        env.mx, env.step_geom, env.config.track, yaw, env.config.robot
     )
 
 

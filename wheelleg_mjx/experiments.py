@@ -22,9 +22,9 @@ from wheelleg_mjx.serial import SerialRobot, StepInfo
 
 RP = RobotParams()
 TRACK = TrainingSpec()
-BLOCK_FAR = RP.wheelbase / 2 + TRACK.block_distance + TRACK.block_thickness  # m, block far face
+BLOCK_FAR = scenes.training_block_far_x(TRACK, RP)  # m, block far face
 BLOCK_CLEAR = BLOCK_FAR + RP.wheel_radius  # m, a wheel centre past this has left the block
-STEP_NEAR = RP.wheelbase / 2 + TRACK.step_distance  # m, step's near face on the centreline
+STEP_NEAR = scenes.obstacle_x(TRACK.step_distance, RP)  # m, step's near face on the centreline
 THRESHOLD = 4.0  # N, |f_x| above which the rule sees a wheel as held back
 PIVOT_LEAD = 0.35  # rad, |β| up to which the rule turns the pivot when both front wheels are held
 MAX_SECONDS = 600.0
@@ -87,28 +87,13 @@ POLICIES: dict[str, Callable[[], Policy]] = {
 }
 
 
-def _roll_pitch(qpos: np.ndarray, beta: float) -> tuple[float, float]:
-    """Roll and pitch of the chassis mean frame, as :func:`controller.sense` computes them."""
-    w, x, y, z = qpos[3:7]
-    r20 = 2 * (x * z - w * y)
-    r21 = 2 * (y * z + w * x)
-    r22 = 1 - 2 * (x * x + y * y)
-    # rot = R(q) @ Rz(β/2): its row 2 mixes columns 0 and 1 by β/2; column 2 is unchanged
-    c, s = math.cos(beta / 2), math.sin(beta / 2)
-    m20 = r20 * c + r21 * s
-    m21 = -r20 * s + r21 * c
-    pitch = math.asin(max(-1.0, min(1.0, -m20)))
-    roll = math.atan2(m21, r22)
-    return roll, pitch
-
-
 def _on_step(yaw: float, mirror: bool = False) -> Callable[[SerialRobot, dict], None]:
     track = dataclasses.replace(TRACK, mirror=mirror)
 
     def record(robot: SerialRobot, log: dict) -> None:
         d, ix = robot.d, robot.ix
         t = d.time
-        roll, pitch = _roll_pitch(d.qpos, float(d.qpos[ix.pivot_q]))
+        roll, pitch = ctl.roll_pitch(d.qpos[3:7], float(d.qpos[ix.pivot_q]), xp=np)
         log["max_roll"] = max(log["max_roll"], abs(roll))
         log["max_pitch"] = max(log["max_pitch"], abs(pitch))
         log["max_y"] = max(log["max_y"], abs(float(d.qpos[1])))

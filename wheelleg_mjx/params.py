@@ -29,7 +29,7 @@ from typing import Any
 import jax
 
 
-def _p(value: Any, unit: str, source: str, doc: str) -> Any:
+def param(value: Any, unit: str, source: str, doc: str) -> Any:
     """A dataclass field with its unit, source and meaning attached as metadata."""
     return dataclasses.field(default=value, metadata={"unit": unit, "source": source, "doc": doc})
 
@@ -51,18 +51,18 @@ def _pytree_floats(cls):
 class RobotParams:
     """Mechanism of the robot (paper section II, Fig. 1)."""
 
-    total_mass: float = _p(10.0, "kg", "paper", "total mass; the split below adds up to it")
-    wheelbase: float = _p(0.58, "m", "paper", "front to rear wheel axle, legs at rest")
-    track: float = _p(0.36, "m", "paper", "left to right wheel centre")
-    wheel_radius: float = _p(0.075, "m", "paper", "R; the paper gives a 0.15 m diameter")
-    leg_height: float = _p(
+    total_mass: float = param(10.0, "kg", "paper", "total mass; the split below adds up to it")
+    wheelbase: float = param(0.58, "m", "paper", "front to rear wheel axle, legs at rest")
+    track: float = param(0.36, "m", "paper", "left to right wheel centre")
+    wheel_radius: float = param(0.075, "m", "paper", "R; the paper gives a 0.15 m diameter")
+    leg_height: float = param(
         0.21,
         "m",
         "paper",
         "initial leg height, read as L_c: hip axis to wheel axle with the lower segment vertical",
     )
-    friction: float = _p(0.5, "-", "paper", "ground friction coefficient μ (Coulomb)")
-    cone: str = _p(
+    friction: float = param(0.5, "-", "paper", "ground friction coefficient μ (Coulomb)")
+    cone: str = param(
         "pyramidal",
         "-",
         "paper: 'a pyramidal approximation for the friction model' (ODE's dContactApprox1). "
@@ -71,14 +71,14 @@ class RobotParams:
         "Coulomb cone",
         "friction cone (MJCF: pyramidal or elliptic)",
     )
-    impratio: float = _p(
+    impratio: float = param(
         1.0,
         "-",
         "assumed: MuJoCo's default, friction as soft as the normal contact",
         "ratio of frictional to normal constraint impedance",
     )
-    timestep: float = _p(0.001, "s", "paper", "simulation step")
-    contact_timeconst: float = _p(
+    timestep: float = param(0.001, "s", "paper", "simulation step")
+    contact_timeconst: float = param(
         0.01,
         "s",
         "assumed (the paper's ODE contact parameters are not published): 10 time steps; a "
@@ -88,18 +88,18 @@ class RobotParams:
         "0.02 s fails four of them (benchmarks/RESULTS.md, measured 2026-12-14)",
         "contact solref time constant",
     )
-    contact_dampratio: float = _p(
+    contact_dampratio: float = param(
         1.0, "-", "assumed: critical damping, MuJoCo's default", "contact solref damping ratio"
     )
-    upper_length: float = _p(
+    upper_length: float = param(
         0.14,
         "m",
         "assumed, because it puts the hips 0.15 m from the pivot and gives ±0.11 m "
         "of wheel travel over the θ_b range",
         "L_b, upper segment from hip to knee",
     )
-    upper_mass: float = _p(0.3, "kg", "assumed, a light aluminium lever", "upper segment")
-    lower_mass: float = _p(
+    upper_mass: float = param(0.3, "kg", "assumed, a light aluminium lever", "upper segment")
+    lower_mass: float = param(
         0.1,
         "kg",
         "calibrated (C3, docs/calibration.md): a 21 cm aluminium link with its pulley. A relieved "
@@ -108,7 +108,7 @@ class RobotParams:
         "held decisions instead of 10 (C MuJoCo, 2026-12-16)",
         "lower segment",
     )
-    wheel_mass: float = _p(
+    wheel_mass: float = param(
         0.2,
         "kg",
         "calibrated (C3, docs/calibration.md): a 15 cm wheel with a small geared hub motor; "
@@ -116,91 +116,91 @@ class RobotParams:
         "to 3 with the crossing V_d below",
         "wheel",
     )
-    chassis_half_length: float = _p(
+    chassis_half_length: float = param(
         0.24,
         "m",
         "assumed, to reach just past the hips",
         "length of each chassis half along x",
     )
-    chassis_width: float = _p(
+    chassis_width: float = param(
         0.26,
         "m",
         "assumed, leaves room for the wheels inside the 0.36 m track",
         "chassis width",
     )
-    chassis_thickness: float = _p(0.06, "m", "assumed", "chassis plate thickness")
-    wheel_width: float = _p(0.04, "m", "assumed", "visual cylinder width of a wheel")
-    r_b: float = _p(0.03, "m", "assumed", "R_b, upper-segment pulley radius (SEA)")
-    r_m: float = _p(0.015, "m", "assumed", "R_m, motor pulley radius (SEA)")
-    k_v: float = _p(
+    chassis_thickness: float = param(0.06, "m", "assumed", "chassis plate thickness")
+    wheel_width: float = param(0.04, "m", "assumed", "visual cylinder width of a wheel")
+    r_b: float = param(0.03, "m", "assumed", "R_b, upper-segment pulley radius (SEA)")
+    r_m: float = param(0.015, "m", "assumed", "R_m, motor pulley radius (SEA)")
+    k_v: float = param(
         9700.0,
         "N/m",
         "assumed, because 2 R_b² k_v = 17.5 N·m/rad deflects 0.2 rad under a quarter of the weight",
         "k_v, SEA spring stiffness",
     )
-    r_c: float = _p(0.02, "m", "assumed", "R_c, lower-segment pulley radius")
-    k_h: float = _p(
+    r_c: float = param(0.02, "m", "assumed", "R_c, lower-segment pulley radius")
+    k_h: float = param(
         26000.0,
         "N/m",
         "assumed, because 2 R_c² k_h = 20.8 N·m/rad lets a 30 N horizontal "
         "push deflect the lower segment by 0.3 rad",
         "k_h, antagonist spring stiffness",
     )
-    upper_range: float = _p(0.9, "rad", "assumed, ±52° of lever travel", "|θ_b| limit")
-    lower_range: float = _p(
+    upper_range: float = param(0.9, "rad", "assumed, ±52° of lever travel", "|θ_b| limit")
+    lower_range: float = param(
         1.2,
         "rad",
         "assumed",
         "|θ_c − θ_b| limit of the knee hinge (relative angle)",
     )
-    motor_range: float = _p(
+    motor_range: float = param(
         3.0,
         "rad",
         "assumed, covers θ_b range plus spring deflection through R_b/R_m = 2",
         "|θ_m| limit of the SEA motor pulley",
     )
-    motor_speed: float = _p(6.0, "rad/s", "assumed, a geared DC motor", "SEA motor speed limit")
-    hip_torque: float = _p(
+    motor_speed: float = param(6.0, "rad/s", "assumed, a geared DC motor", "SEA motor speed limit")
+    hip_torque: float = param(
         10.0,
         "N·m",
         "assumed, 70 N at the wheel, three times a static wheel load",
         "largest SEA torque the controller asks for",
     )
-    joint_damping: float = _p(
+    joint_damping: float = param(
         0.05,
         "N·m·s/rad",
         "assumed, bearing friction",
         "damping of hip and knee hinges",
     )
-    joint_armature: float = _p(
+    joint_armature: float = param(
         0.002,
         "kg·m²",
         "assumed, reflected pulley inertia",
         "armature of hip and knee hinges",
     )
-    wheel_torque: float = _p(
+    wheel_torque: float = param(
         1.5,
         "N·m",
         "assumed, because more than μ·m·g·R/4 ≈ 0.9 N·m only spins the wheel",
         "wheel motor torque limit",
     )
-    wheel_gain: float = _p(
+    wheel_gain: float = param(
         10.0,
         "N·m·s/rad",
         "assumed, a stiff speed loop that saturates when the wheel stalls",
         "wheel velocity servo gain",
     )
-    wheel_armature: float = _p(
+    wheel_armature: float = param(
         0.005,
         "kg·m²",
         "assumed, reflected rotor inertia of a geared hub motor",
         "wheel armature",
     )
-    pivot_range: float = _p(0.5, "rad", "assumed, ±29°", "|β| limit of the steering pivot")
-    pivot_kp: float = _p(60.0, "N·m/rad", "assumed", "steering pivot position servo stiffness")
-    pivot_kv: float = _p(6.0, "N·m·s/rad", "assumed", "steering pivot servo damping")
-    pivot_torque: float = _p(15.0, "N·m", "assumed", "steering pivot torque limit")
-    leg_collisions: bool = _p(
+    pivot_range: float = param(0.5, "rad", "assumed, ±29°", "|β| limit of the steering pivot")
+    pivot_kp: float = param(60.0, "N·m/rad", "assumed", "steering pivot position servo stiffness")
+    pivot_kv: float = param(6.0, "N·m·s/rad", "assumed", "steering pivot servo damping")
+    pivot_torque: float = param(15.0, "N·m", "assumed", "steering pivot torque limit")
+    leg_collisions: bool = param(
         False,
         "-",
         "assumed: off, because the lower segment ends inside the wheel and cannot "
@@ -208,7 +208,7 @@ class RobotParams:
         "adds 8 capsule-box pairs, the costliest collisions of a GPU step",
         "lower legs collide with obstacles",
     )
-    solver_iterations: int = _p(
+    solver_iterations: int = param(
         8,
         "-",
         "assumed: a cap, not a target. From its warm start a converged step needed at most 7 "
@@ -216,7 +216,7 @@ class RobotParams:
         "0.19 rad/s after one step (benchmarks/RESULTS.md, measured 2026-12-14)",
         "constraint solver iterations, at most",
     )
-    ls_iterations: int = _p(
+    ls_iterations: int = param(
         4,
         "-",
         "assumed: 4 instead of 8 made the trainer 8% faster on an H100 (2.65 → 2.86 M steps/s "
@@ -224,7 +224,7 @@ class RobotParams:
         "tolerance 1e-6 (benchmarks/RESULTS.md, measured 2026-12-14)",
         "line-search iterations of the solver",
     )
-    integrator: str = _p(
+    integrator: str = param(
         "implicitfast",
         "-",
         "assumed: MuJoCo's recommended integrator for velocity servos such as the wheel drives "
@@ -232,7 +232,7 @@ class RobotParams:
         "faster, but a wheel's servo has dt·k_v/I = 1.71, near explicit Euler's limit of 2",
         "numerical integrator (MJCF: Euler or implicitfast)",
     )
-    solver_tolerance: float = _p(
+    solver_tolerance: float = param(
         1e-6,
         "-",
         "assumed, 100× MuJoCo's default 1e-8: a batched MJX solver iterates until its slowest "
@@ -262,13 +262,13 @@ class RobotParams:
 class ControlParams:
     """Gains, rates and limits of the control layer (paper sections II-C and III)."""
 
-    speed: float = _p(
+    speed: float = param(
         0.3,
         "m/s",
         "paper",
         "V_d, desired velocity (the 'initial speed' of section IV-C)",
     )
-    crossing_speed_factor: float = _p(
+    crossing_speed_factor: float = param(
         0.7,
         "-",
         "calibrated (C3, docs/calibration.md): the paper slows V_d in actions 2-7 'e.g. by 70%' "
@@ -279,25 +279,27 @@ class ControlParams:
         "mode keeps its priority there",
         "factor on V_d in actions 2-7 (section IV-A)",
     )
-    k_omega: float = _p(
+    k_omega: float = param(
         2.0,
         "1/rad",
         "assumed, +40% wheel speed at 0.2 rad of lag",
         "k_ω, wheel speed adaptation gain of eq. (2)",
     )
-    roll_kp: float = _p(60.0, "N·m/rad", "assumed, ≈15 rad/s for 0.25 kg·m²", "posture PD, roll")
-    roll_kd: float = _p(4.0, "N·m·s/rad", "assumed, well damped", "posture PD, roll rate")
-    pitch_kp: float = _p(100.0, "N·m/rad", "assumed, ≈14 rad/s for 0.5 kg·m²", "posture PD, pitch")
-    pitch_kd: float = _p(8.0, "N·m·s/rad", "assumed, well damped", "posture PD, pitch rate")
-    height_kp: float = _p(800.0, "N/m", "assumed, ≈9 rad/s for 10 kg", "posture PD, elevation")
-    height_kd: float = _p(60.0, "N·s/m", "assumed, well damped", "posture PD, elevation rate")
-    sea_gain: float = _p(
+    roll_kp: float = param(60.0, "N·m/rad", "assumed, ≈15 rad/s for 0.25 kg·m²", "posture PD, roll")
+    roll_kd: float = param(4.0, "N·m·s/rad", "assumed, well damped", "posture PD, roll rate")
+    pitch_kp: float = param(
+        100.0, "N·m/rad", "assumed, ≈14 rad/s for 0.5 kg·m²", "posture PD, pitch"
+    )
+    pitch_kd: float = param(8.0, "N·m·s/rad", "assumed, well damped", "posture PD, pitch rate")
+    height_kp: float = param(800.0, "N/m", "assumed, ≈9 rad/s for 10 kg", "posture PD, elevation")
+    height_kd: float = param(60.0, "N·s/m", "assumed, well damped", "posture PD, elevation rate")
+    sea_gain: float = param(
         40.0,
         "1/s",
         "assumed, SEA loop 3× faster than the posture loop",
         "motor speed per rad of motor-angle error in the SEA torque loop",
     )
-    torque_margin: float = _p(
+    torque_margin: float = param(
         0.02,
         "N·m",
         "assumed: just positive, as the paper asks (≈0.15 N of wheel load); measured with the "
@@ -305,22 +307,22 @@ class ControlParams:
         "and 0.15 N·m (in 2.8 and 3.6 s), not at 0.5",
         "least hip torque of a relieved leg (actions 2-3) and of a supporting leg (actions 4-5)",
     )
-    bend_pitch: float = _p(
+    bend_pitch: float = param(
         0.12,
         "rad",
         "assumed",
         "actions 4-5: nose-down pitch that moves the CoM forward",
     )
-    bend_roll: float = _p(
+    bend_roll: float = param(
         0.12,
         "rad",
         "assumed",
         "actions 4-5: roll that moves the CoM away from the freed leg",
     )
-    pivot_rate: float = _p(0.25, "rad/s", "assumed", "actions 6-7: steering pivot speed")
-    course_k_y: float = _p(1.5, "rad/m", "assumed", "action 1 steering: gain on lateral offset")
-    course_k_psi: float = _p(1.5, "rad/rad", "assumed", "action 1 steering: gain on heading")
-    course_max: float = _p(
+    pivot_rate: float = param(0.25, "rad/s", "assumed", "actions 6-7: steering pivot speed")
+    course_k_y: float = param(1.5, "rad/m", "assumed", "action 1 steering: gain on lateral offset")
+    course_k_psi: float = param(1.5, "rad/rad", "assumed", "action 1 steering: gain on heading")
+    course_max: float = param(
         0.5,
         "rad",
         "assumed: the pivot's whole range, as before this limit existed. Actions 2-5 hold the "
@@ -329,7 +331,7 @@ class ControlParams:
         "corrections small",
         "action 1 steering: largest |β| of the course-keeping set-point",
     )
-    course_rate: float = _p(
+    course_rate: float = param(
         0.5,
         "rad/s",
         "assumed",
@@ -341,18 +343,18 @@ class ControlParams:
 class LearnerParams:
     """Q-learning with an NRBF Q-function (paper section IV)."""
 
-    decision_period: float = _p(0.3, "s", "paper", "time between two decisions and updates")
-    gamma: float = _p(0.7, "-", "paper", "γ, discount factor")
-    alpha0: float = _p(0.5, "-", "paper", "α at the first trial")
-    alpha_decay: float = _p(0.997, "-", "paper", "α is multiplied by this after every trial")
-    temperature: float = _p(
+    decision_period: float = param(0.3, "s", "paper", "time between two decisions and updates")
+    gamma: float = param(0.7, "-", "paper", "γ, discount factor")
+    alpha0: float = param(0.5, "-", "paper", "α at the first trial")
+    alpha_decay: float = param(0.997, "-", "paper", "α is multiplied by this after every trial")
+    temperature: float = param(
         0.01,
         "m²/s²",
         "assumed, the size of the reward gap (≈0.01-0.1) between a stalled "
         "action 1 and a crossing action",
         "t, Boltzmann temperature of eq. (6)",
     )
-    force_scale: float = _p(
+    force_scale: float = param(
         40.0,
         "N",
         "assumed from measured distributions: `python -m wheelleg_mjx.calibrate` (6 random-action "
@@ -360,22 +362,24 @@ class LearnerParams:
         "rounded up",
         "half-width of the NRBF grid in each force dimension",
     )
-    nu: float = _p(
+    nu: float = param(
         80.0,
         "N/rad",
         "assumed: force_scale / pivot_range, so the pivot's whole range spans the grid",
         "ν, dilatation of β in eq. (7)",
     )
-    start_speed: float = _p(
+    start_speed: float = param(
         0.27,
         "m/s",
         "assumed, 90% of V_d, since a velocity servo approaches V_d asymptotically",
         "learning updates begin once the robot's forward speed has reached this",
     )
-    lateral_limit: float = _p(0.5, "m", "paper", "trial ends when the CoM deviates this sideways")
-    tip_limit: float = _p(0.8, "rad", "assumed, 46°", "trial fails past this roll or pitch")
-    max_trial_time: float = _p(60.0, "s", "assumed", "trial ends after this")
-    success_is_terminal: bool = _p(
+    lateral_limit: float = param(
+        0.5, "m", "paper", "trial ends when the CoM deviates this sideways"
+    )
+    tip_limit: float = param(0.8, "rad", "assumed, 46°", "trial fails past this roll or pitch")
+    max_trial_time: float = param(60.0, "s", "assumed", "trial ends after this")
+    success_is_terminal: bool = param(
         False,
         "-",
         "assumed: the paper ends a trial when all four wheels are on the step but does not say "
@@ -385,7 +389,7 @@ class LearnerParams:
         "worth no more than stalling below it",
         "a success ends the returns of eq. (5) (no γ·max Q(s', ·) term)",
     )
-    initial_q: str = _p(
+    initial_q: str = param(
         "zero",
         "-",
         "assumed: the paper does not give the initial weights. 'zero': every Q-value starts at 0. "
@@ -395,7 +399,7 @@ class LearnerParams:
         "tried where the regular mode has been found to stall",
         "initial NRBF weights",
     )
-    failure_value: float = _p(
+    failure_value: float = param(
         0.0,
         "m²/s²",
         "assumed: eq. (5) does not say what a trial that ends by failure (the CoM 0.5 m "
@@ -403,7 +407,7 @@ class LearnerParams:
         "as if the robot stood still for ever after",
         "V(s') in the TD target of eq. (5) when a trial ends by failure",
     )
-    batch_update: str = _p(
+    batch_update: str = param(
         "mean",
         "-",
         "assumed (the paper trains one robot, so the question does not arise there). 'mean': "
@@ -414,7 +418,7 @@ class LearnerParams:
         "paper's number of updates per trial",
         "how the B transitions of one decision update the shared Q-function",
     )
-    explore_hold: int = _p(
+    explore_hold: int = param(
         1,
         "decisions",
         "paper: eq. (6) draws a new action at every 300 ms decision. Larger values are an "
@@ -424,25 +428,25 @@ class LearnerParams:
         "policy (evaluation, t = 0) is unaffected",
         "decisions an exploratory draw of eq. (6) is held",
     )
-    blowup_speed: float = _p(
+    blowup_speed: float = param(
         1e3,
         "m/s or rad/s",
         "assumed, far beyond anything this robot does",
         "a generalised velocity above this ends the trial as a physics blow-up",
     )
-    blowup_distance: float = _p(
+    blowup_distance: float = param(
         1e2,
         "m",
         "assumed, far beyond the track",
         "a chassis farther than this is a blow-up",
     )
-    force_filter: float = _p(
+    force_filter: float = param(
         0.05,
         "s",
         "assumed, removes the SEA's oscillation, keeps the 300 ms decisions current",
         "time constant of the low-pass filter on the eq. (1) forces of the state",
     )
-    velocity_filter: float = _p(
+    velocity_filter: float = param(
         0.05,
         "s",
         "assumed, as force_filter: a wheel chattering against the step has 1 ms finite-"
@@ -455,12 +459,13 @@ class LearnerParams:
 PARAMETER_CLASSES: tuple[type, ...] = (RobotParams, ControlParams, LearnerParams)
 
 
-def parameter_table_markdown(classes: tuple[type, ...] | None = None) -> str:
-    """The table of every parameter, as Markdown (value, unit, source, meaning)."""
-    if classes is None:
-        from wheelleg_mjx.model import scenes  # the scene specs hold the track dimensions
+def parameter_table_markdown(classes: tuple[type, ...]) -> str:
+    """The table of the parameters of ``classes``, as Markdown (value, unit, source, meaning).
 
-        classes = PARAMETER_CLASSES + scenes.SPEC_CLASSES
+    ``docs/parameters.md`` is the table of
+    :data:`wheelleg_mjx.model.scenes.DOCUMENTED_CLASSES` (these classes and the scene specs,
+    which hold the track dimensions).
+    """
     lines = [
         "# Parameters",
         "",
@@ -490,4 +495,6 @@ def deg(x: float) -> float:
 
 
 if __name__ == "__main__":
-    sys.stdout.write(parameter_table_markdown())
+    from wheelleg_mjx.model.scenes import DOCUMENTED_CLASSES  # run as a script: no import cycle
+
+    sys.stdout.write(parameter_table_markdown(DOCUMENTED_CLASSES))

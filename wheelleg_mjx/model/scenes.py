@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 
 from wheelleg_mjx.model import robot
-from wheelleg_mjx.params import RobotParams, _p
+from wheelleg_mjx.params import PARAMETER_CLASSES, RobotParams, param
 
 MAX_HEIGHT = 0.3  # m, twice the wheel diameter: taller is absurd for this robot
 MAX_DISTANCE = 20.0  # m
@@ -61,42 +61,42 @@ def _check_yaw(name: str, yaw: float) -> None:
 class FlatSpec:
     """Flat ground only."""
 
-    mirror: bool = _p(False, "-", "-", "left/right swap (no effect on flat ground)")
+    mirror: bool = param(False, "-", "-", "left/right swap (no effect on flat ground)")
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainingSpec:
     """Training track of paper Fig. 3: thin block before the right wheels, then a yawed step."""
 
-    yaw: float = _p(0.0, "deg", "paper", "step rotation about the vertical, drawn in [0, 15]")
-    height: float = _p(0.15, "m", "paper", "block and step height: the wheel diameter")
-    block_distance: float = _p(
+    yaw: float = param(0.0, "deg", "paper", "step rotation about the vertical, drawn in [0, 15]")
+    height: float = param(0.15, "m", "paper", "block and step height: the wheel diameter")
+    block_distance: float = param(
         1.0,
         "m",
         "paper (Fig. 3 reads 1 m)",
         "front axle at start to the block's near face",
     )
-    block_thickness: float = _p(
+    block_thickness: float = param(
         0.05,
         "m",
         "assumed, thin enough that the front wheel lands before the rear one arrives",
         "block size along x",
     )
-    block_width: float = _p(
+    block_width: float = param(
         0.30,
         "m",
         "assumed, covers the right wheels' path and stays 0.21 m clear of the left",
         "block size along y, centred on the right wheels' line",
     )
-    step_distance: float = _p(
+    step_distance: float = param(
         3.0,
         "m",
         "paper (Fig. 3 reads 3 m), read as from the start",
         "front axle to the step",
     )
-    step_depth: float = _p(1.5, "m", "assumed, room for all four wheels", "step size along x")
-    step_width: float = _p(4.0, "m", "assumed, wider than any excursion", "step size along y")
-    mirror: bool = _p(False, "-", "-", "block before the left wheels, step yawed the other way")
+    step_depth: float = param(1.5, "m", "assumed, room for all four wheels", "step size along x")
+    step_width: float = param(4.0, "m", "assumed, wider than any excursion", "step size along y")
+    mirror: bool = param(False, "-", "-", "block before the left wheels, step yawed the other way")
 
     def __post_init__(self):
         _check_yaw("yaw", self.yaw)
@@ -116,11 +116,11 @@ class TrainingSpec:
 class CylinderSpec:
     """A cylinder lying crosswise on the ground, like a fallen trunk (paper Fig. 5a)."""
 
-    angle: float = _p(10.0, "deg", "paper (10, 20, 30)", "approach angle, 0 = frontal")
-    height: float = _p(0.15, "m", "paper", "cylinder diameter: the wheel diameter")
-    distance: float = _p(1.0, "m", "assumed", "front axle to the cylinder on the centreline")
-    length: float = _p(4.0, "m", "assumed, its ends stay far from the robot", "cylinder length")
-    mirror: bool = _p(False, "-", "-", "approach angle to the other side")
+    angle: float = param(10.0, "deg", "paper (10, 20, 30)", "approach angle, 0 = frontal")
+    height: float = param(0.15, "m", "paper", "cylinder diameter: the wheel diameter")
+    distance: float = param(1.0, "m", "assumed", "front axle to the cylinder on the centreline")
+    length: float = param(4.0, "m", "assumed, its ends stay far from the robot", "cylinder length")
+    mirror: bool = param(False, "-", "-", "approach angle to the other side")
 
     def __post_init__(self):
         _check(
@@ -137,10 +137,10 @@ class CylinderSpec:
 class BeamsSpec:
     """A fixed heap of three beams of square cross-section (paper Fig. 5b)."""
 
-    height: float = _p(0.075, "m", "paper", "beam cross-section side: the wheel radius")
-    distance: float = _p(1.0, "m", "assumed", "front axle to the first beam")
-    length: float = _p(1.2, "m", "assumed", "beam length")
-    mirror: bool = _p(False, "-", "-", "heap mirrored left/right")
+    height: float = param(0.075, "m", "paper", "beam cross-section side: the wheel radius")
+    distance: float = param(1.0, "m", "assumed", "front axle to the first beam")
+    length: float = param(1.2, "m", "assumed", "beam length")
+    mirror: bool = param(False, "-", "-", "heap mirrored left/right")
 
     def __post_init__(self):
         _check_height("height", self.height)
@@ -152,12 +152,12 @@ class BeamsSpec:
 class StepSpec:
     """A single step of given height and yaw."""
 
-    height: float = _p(0.15, "m", "paper", "step height")
-    yaw: float = _p(0.0, "deg", "-", "step rotation about the vertical")
-    distance: float = _p(1.0, "m", "assumed", "front axle to the step on the centreline")
-    depth: float = _p(1.5, "m", "assumed", "step size along x")
-    width: float = _p(4.0, "m", "assumed", "step size along y")
-    mirror: bool = _p(False, "-", "-", "yaw to the other side")
+    height: float = param(0.15, "m", "paper", "step height")
+    yaw: float = param(0.0, "deg", "-", "step rotation about the vertical")
+    distance: float = param(1.0, "m", "assumed", "front axle to the step on the centreline")
+    depth: float = param(1.5, "m", "assumed", "step size along x")
+    width: float = param(4.0, "m", "assumed", "step size along y")
+    mirror: bool = param(False, "-", "-", "yaw to the other side")
 
     def __post_init__(self):
         _check_yaw("yaw", self.yaw)
@@ -175,6 +175,8 @@ SPECS: dict[str, type] = {
     "step": StepSpec,
 }
 SPEC_CLASSES: tuple[type, ...] = tuple(SPECS.values())
+# Every class of docs/parameters.md (python -m wheelleg_mjx.params writes it).
+DOCUMENTED_CLASSES: tuple[type, ...] = PARAMETER_CLASSES + SPEC_CLASSES
 
 
 def _quat_z(yaw_rad: float) -> tuple[float, float, float, float]:
@@ -189,6 +191,20 @@ def _box(name: str, pos, size, quat=(1.0, 0.0, 0.0, 0.0)) -> str:
     )
 
 
+def obstacle_x(distance: float, p: RobotParams) -> float:
+    """x (m) of a point ``distance`` ahead of the front axle of the robot at its home pose.
+
+    The one place that places a scene's obstacle along the track: every spec's ``distance``
+    (block, step, cylinder, beams) is measured from there.
+    """
+    return p.wheelbase / 2 + distance
+
+
+def training_block_far_x(spec: TrainingSpec, p: RobotParams) -> float:
+    """x (m) of the training block's far face."""
+    return obstacle_x(spec.block_distance, p) + spec.block_thickness
+
+
 def step_pose(
     yaw_deg: Any, height: float, distance: float, depth: float, p: RobotParams, xp=np
 ) -> tuple[Any, Any]:
@@ -198,7 +214,7 @@ def step_pose(
     ``xp`` is ``numpy`` for the C model and ``jax.numpy`` for a batch of MJX models.
     """
     yaw = xp.asarray(yaw_deg) * (math.pi / 180.0)
-    x0 = p.wheelbase / 2 + distance
+    x0 = obstacle_x(distance, p)
     pos = xp.stack([x0 + xp.cos(yaw) * depth / 2, xp.sin(yaw) * depth / 2, height / 2 + 0 * yaw])
     zero = 0 * yaw
     quat = xp.stack([xp.cos(yaw / 2), zero, zero, xp.sin(yaw / 2)])
@@ -225,7 +241,7 @@ def step_face_distance(
     wheel_pos ``[4, 3]`` (m); negative before the face.
     """
     yaw = xp.asarray(signed_yaw_deg) * (math.pi / 180.0)
-    x0 = p.wheelbase / 2 + distance
+    x0 = obstacle_x(distance, p)
     return (wheel_pos[:, 0] - x0) * xp.cos(yaw) + wheel_pos[:, 1] * xp.sin(yaw)
 
 
@@ -259,14 +275,17 @@ def _step_xml(spec_yaw: float, mirror: bool, height, distance, depth, width, p) 
 def _obstacles_xml(spec: Any, p: RobotParams) -> str:
     """The obstacle geoms of a scene, in the world body."""
     side = -1.0 if spec.mirror else 1.0
-    front = p.wheelbase / 2
     if isinstance(spec, FlatSpec):
         return ""
     if isinstance(spec, TrainingSpec):
         h = spec.height
         block = _box(
             "block",
-            (front + spec.block_distance + spec.block_thickness / 2, -side * p.track / 2, h / 2),
+            (
+                obstacle_x(spec.block_distance, p) + spec.block_thickness / 2,
+                -side * p.track / 2,
+                h / 2,
+            ),
             (spec.block_thickness / 2, spec.block_width / 2, h / 2),
         )
         step = _step_xml(
@@ -283,7 +302,7 @@ def _obstacles_xml(spec: Any, p: RobotParams) -> str:
         # Modelled as a long capsule: MJX collides spheres and capsules with capsules, and the
         # rounded ends lie far outside the robot's path.
         dx, dy = -math.sin(a) * spec.length / 2, math.cos(a) * spec.length / 2
-        x0 = front + spec.distance + r
+        x0 = obstacle_x(spec.distance, p) + r
         return (
             f'<geom name="cylinder" type="capsule" size="{r:.6g}" '
             f'fromto="{x0 - dx:.6g} {-dy:.6g} {r:.6g} {x0 + dx:.6g} {dy:.6g} {r:.6g}" '
@@ -291,7 +310,7 @@ def _obstacles_xml(spec: Any, p: RobotParams) -> str:
         )
     if isinstance(spec, BeamsSpec):
         s, half = spec.height, spec.length / 2
-        x0 = front + spec.distance + s / 2
+        x0 = obstacle_x(spec.distance, p) + s / 2
         beams = (  # (x, y, z, yaw in degrees) of each beam centre: two on the ground, one on top
             (x0, 0.0, s / 2, 10.0),
             (x0 + 1.6 * s, 0.1, s / 2, -15.0),
@@ -375,6 +394,20 @@ def load_scene(
     return mujoco.MjModel.from_xml_string(scene_xml(spec, robot_params))
 
 
+def pose_training_step(mx: Any, gid: int, spec: TrainingSpec, yaw_deg: Any, p: RobotParams) -> Any:
+    """The MJX model ``mx`` with its training step (geom ``gid``) turned to ``yaw_deg`` (traced).
+
+    The one place that writes a trial's step pose into an MJX model: the environment's
+    :func:`wheelleg_mjx.env.step_model` and :func:`batch_step_yaw` call it.
+    """
+    import jax.numpy as jnp
+
+    pos, quat = training_step_pose(spec, yaw_deg, p, xp=jnp)
+    return mx.replace(
+        geom_pos=mx.geom_pos.at[gid].set(pos), geom_quat=mx.geom_quat.at[gid].set(quat)
+    )
+
+
 def batch_step_yaw(
     mx: Any, m: mujoco.MjModel, yaws_deg: Any, spec: TrainingSpec, p: RobotParams | None = None
 ) -> tuple[Any, Any]:
@@ -391,11 +424,8 @@ def batch_step_yaw(
     if gid < 0:
         raise ValueError("the model has no step geom; build it with load_scene('training')")
     yaws = jnp.asarray(yaws_deg, dtype=jnp.float32)
-    pos, quat = jax.vmap(lambda y: training_step_pose(spec, y, p, xp=jnp))(yaws)
-    b = yaws.shape[0]
-    geom_pos = jnp.broadcast_to(mx.geom_pos, (b,) + mx.geom_pos.shape).at[:, gid].set(pos)
-    geom_quat = jnp.broadcast_to(mx.geom_quat, (b,) + mx.geom_quat.shape).at[:, gid].set(quat)
-    batched = mx.replace(geom_pos=geom_pos, geom_quat=geom_quat)
+    posed = jax.vmap(lambda y: pose_training_step(mx, gid, spec, y, p))(yaws)
+    batched = mx.replace(geom_pos=posed.geom_pos, geom_quat=posed.geom_quat)
     in_axes = jax.tree_util.tree_map(lambda _: None, mx).replace(geom_pos=0, geom_quat=0)
     return batched, in_axes
 
@@ -442,7 +472,7 @@ def wheels_past_obstacle(spec: Any, wheel_pos: Any, p: RobotParams, xp=np) -> An
     if isinstance(spec, CylinderSpec):
         r = spec.height / 2
         a = math.radians(-spec.angle if spec.mirror else spec.angle)
-        x0 = p.wheelbase / 2 + spec.distance + r  # the axis crosses the centreline here
+        x0 = obstacle_x(spec.distance, p) + r  # the axis crosses the centreline here
         beyond = (wheel_pos[:, 0] - x0) * math.cos(a) + wheel_pos[:, 1] * math.sin(a)
         return beyond > r + p.wheel_radius
     if isinstance(spec, BeamsSpec):
