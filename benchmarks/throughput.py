@@ -39,11 +39,7 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wheelleg_mjx import (
-    configure_jax,  # noqa: E402
-    nrbf,  # noqa: E402
-    rollout,  # noqa: E402
-)
+from wheelleg_mjx import configure_jax, nrbf, rollout  # noqa: E402
 from wheelleg_mjx import env as E  # noqa: E402
 from wheelleg_mjx._mjx import mjx  # noqa: E402
 from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides  # noqa: E402

@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 import pytest
-from test_train import assert_one_line_error
+from test_train import assert_one_line_error, run_script
 
 ROOT = pathlib.Path(__file__).parents[1]
 
@@ -82,13 +82,7 @@ def test_quick_benchmark_reports_every_row(tmp_path):
     ],
 )
 def test_bad_flags_are_refused_in_one_line(args, message):
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "throughput.py"), *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert_one_line_error(r, message)
+    assert_one_line_error(run_script(ROOT / "benchmarks" / "throughput.py", *args), message)
 
 
 @pytest.mark.parametrize(
@@ -101,10 +95,4 @@ def test_bad_flags_are_refused_in_one_line(args, message):
     ],
 )
 def test_hold_at_step_refuses_bad_flags_in_one_line(args, message):
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "hold_at_step.py"), *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert_one_line_error(r, message)
+    assert_one_line_error(run_script(ROOT / "benchmarks" / "hold_at_step.py", *args), message)

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
 from wheelleg_mjx import experiments as X
-from wheelleg_mjx.model import scenes
+from wheelleg_mjx.model import load_scene, scenes
 
 
 @pytest.fixture(scope="module")
@@ -45,3 +46,80 @@ def test_the_hand_rule_crossing_in_mjx_ends_in_success(env, decide):
     assert on.all()
     assert not bool(dec.terminal)  # a success bootstraps by default (success_is_terminal)
     assert 10.0 < len(outcomes) * env.config.learner.decision_period < 40.0
+
+
+# ----------------------------------------------------------------------------- against C MuJoCo
+
+
+@pytest.mark.parametrize("yaw", [0.0, 7.5, 15.0])
+def test_step_model_poses_the_step_as_the_c_scene_does(env, yaw):
+    """The traced step pose of a trial equals the one C MuJoCo compiles from the scene's XML."""
+    m = load_scene("training", yaw=yaw)
+    mx = E.step_model(env, jnp.float32(yaw))
+    g = env.step_geom
+    assert m.geom(g).name == scenes.STEP_GEOM
+    np.testing.assert_allclose(np.asarray(mx.geom_pos[g]), m.geom_pos[g], atol=2e-6, err_msg="pos")
+    np.testing.assert_allclose(
+        np.asarray(mx.geom_quat[g]), m.geom_quat[g], atol=2e-6, err_msg="quat"
+    )
+
+
+def _inside_step(m: mujoco.MjModel, d: mujoco.MjData, point: np.ndarray) -> bool:
+    """The point lies over the step box's footprint and above its top (C MuJoCo's geometry)."""
+    g = m.geom(scenes.STEP_GEOM).id
+    local = d.geom_xmat[g].reshape(3, 3).T @ (point - d.geom_xpos[g])
+    size = m.geom_size[g]
+    return bool(abs(local[0]) < size[0] and abs(local[1]) < size[1] and local[2] > size[2])
+
+
+@pytest.mark.parametrize("yaw", [0.0, 15.0])
+@pytest.mark.parametrize("where", ["home", "front_on", "all_on", "lateral", "tipped", "nan"])
+def test_trial_outcome_against_the_c_scene(env, yaw, where):
+    """The trial rules read a C MuJoCo state of the scene at that yaw: SUCCESS exactly where
+    every wheel centre stands over the step (C MuJoCo's box), LATERAL, TIPPED, BLOWUP."""
+    m = load_scene("training", yaw=yaw)
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    mujoco.mj_forward(m, d)
+    ix, track, rp = env.ix, env.config.track, env.config.robot
+    wheels = np.array(ix.wheel_body)
+    near = scenes.obstacle_x(track.step_distance, rp)
+    front_x, rear_x = d.xpos[wheels][:2, 0].max(), d.xpos[wheels][2:, 0].max()
+    # past the near face (yaw 15°: the face turns, so leave room for the robot's width)
+    shift = {"front_on": near + 0.12 - front_x + 0.1 * yaw / 15, "all_on": near + 0.4 - rear_x}
+    if where in shift:
+        d.qpos[0] += shift[where] + (0.25 if yaw and where == "all_on" else 0.0)
+        d.qpos[2] += track.height
+    if where == "lateral":
+        d.qpos[1] = env.config.learner.lateral_limit + 0.05
+    if where == "tipped":
+        a = env.config.learner.tip_limit + 0.1  # roll about x
+        d.qpos[3:7] = [np.cos(a / 2), np.sin(a / 2), 0.0, 0.0]
+    if where == "nan":
+        d.qvel[0] = np.nan
+    mujoco.mj_forward(m, d)
+    state = E.EnvState(
+        data=E.Kinematics(d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.xpos.copy()),
+        carry=E.init_step_carry(d.xpos[wheels]),
+        yaw=jnp.float32(yaw),
+        time=jnp.float32(0.3),
+        learning=jnp.asarray(True),
+        outcome=jnp.int32(E.RUNNING),
+    )
+    got = int(E.trial_outcome(env, state))
+    on = [_inside_step(m, d, d.xpos[w]) for w in wheels]
+    expected = {
+        "home": E.RUNNING,
+        "front_on": E.RUNNING,
+        "all_on": E.SUCCESS,
+        "lateral": E.LATERAL,
+        "tipped": E.TIPPED,
+        "nan": E.BLOWUP,
+    }[where]
+    assert got == expected, (E.OUTCOME_NAMES[got], on)
+    if where == "all_on":
+        assert all(on), on
+    if where == "front_on":
+        assert on[:2] == [True, True] and not any(on[2:]), on
+    # Once ended, a trial's outcome stays.
+    assert int(E.trial_outcome(env, state._replace(outcome=jnp.int32(E.TIMEOUT)))) == E.TIMEOUT

@@ -13,6 +13,7 @@ from wheelleg_mjx import env as E
 from wheelleg_mjx import reproduce as R
 from wheelleg_mjx import runner
 from wheelleg_mjx import train as T
+from wheelleg_mjx.policy import load_policy
 
 OTHER_T = 0.05  # a second temperature next to CONFIG's
 RUNS = R.make_runs([CONFIG.env.learner.temperature, OTHER_T], CONFIG.seed, 2)
@@ -24,6 +25,10 @@ def reproduction(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro")
     results = R.reproduce(CONFIG, RUNS, out, log=lambda *_: None)
     return out, results
+
+
+def _run_folders(out):
+    return sorted((out / runner.RUNS_DIR).iterdir())
 
 
 def test_runs_are_temperature_major_with_the_same_seeds():
@@ -62,6 +67,19 @@ def test_each_run_is_the_single_trainer_run(reproduction, tmp_path):
         assert sum(counts.values()) == CONFIG.num_envs
     evaluation = [r for r in rows if r["kind"] == "eval"][-1]
     assert g["outcomes_per_run"][-1] == evaluation["outcomes"]
+    # Each run wrote what train writes, in its own folder: the same rows as the summary's.
+    for i, (r, folder) in enumerate(zip(RUNS, _run_folders(out), strict=True)):
+        assert folder.name == r.folder(i)
+        saved = T.TrainConfig.from_json(json.loads((folder / T.CONFIG_FILE).read_text()))
+        assert saved == r.config(CONFIG)
+        np.testing.assert_array_equal(load_policy(folder / "policy.npz").weights, weights[i])
+        assert (folder / T.CHECKPOINT_DIR).is_dir()
+        run_rows = [json.loads(x) for x in (folder / T.METRICS_FILE).read_text().splitlines()]
+        assert [x["kind"] for x in run_rows] == ["train", "train", "eval"]
+        assert [x for x in run_rows if x["kind"] == "train"] == [
+            rnd["per_run"][i] for rnd in results["rounds"]
+        ]
+        assert run_rows[-1]["outcomes"] == g["outcomes_per_run"][i]
 
 
 def test_resume_equals_uninterrupted(reproduction, tmp_path):

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import importlib
+import importlib.util
+import io
 import json
 import pathlib
 import subprocess
@@ -28,14 +32,33 @@ CONFIG = T.TrainConfig(env=ENV, num_envs=2, trials=4, seed=3)
 
 
 def run_cli(
-    *args: str, timeout: float = 300, module: str = "wheelleg_mjx.train"
+    *args: str, timeout: float | None = None, module: str = "wheelleg_mjx.train"
 ) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", module, *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    """``python -m module args``, run in this process through ``main(argv)``.
+
+    Its stdout and stderr are captured and its exit code is ``main``'s return value or the
+    code of a SystemExit (argparse's errors and --help). An exception main lets escape fails
+    the test, as the traceback of the command would. ``timeout`` is not enforced.
+    """
+    return run_main(importlib.import_module(module).main, [module, *args])
+
+
+def run_script(path: pathlib.Path, *args: str) -> subprocess.CompletedProcess:
+    """A script's ``main(argv)`` (``python path args``) in this process, as :func:`run_cli`."""
+    spec = importlib.util.spec_from_file_location(f"_script_{path.stem}", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    return run_main(script.main, [str(path), *args])
+
+
+def run_main(main, argv: list[str]) -> subprocess.CompletedProcess:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv[1:])
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
 
 
 def assert_one_line_error(r: subprocess.CompletedProcess, message: str) -> None:
@@ -83,6 +106,49 @@ def test_resume_equals_uninterrupted(full_run, tmp_path):
             np.asarray(getattr(uninterrupted, field)),
             err_msg=field,
         )
+
+
+def test_the_runner_trains_what_the_core_computes(full_run):
+    """train() is the compiled rounds of the core, run from init_train_state: bit for bit."""
+    _, ts = full_run
+    trainer = rollout.make_trainer(CONFIG)
+    compiled = rollout.compiled_rounds(trainer)
+    ref = rollout.init_train_state(trainer, CONFIG.seed)
+    for _ in range(CONFIG.rounds):
+        ref, _ = compiled(ref, jnp.float32(CONFIG.env.learner.temperature), True, False)
+    for field in ("weights", "trials_done", "key", "round"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(ts, field)), np.asarray(getattr(ref, field)), err_msg=field
+        )
+
+
+def test_programs_are_cached_by_value_and_the_temperature_is_an_argument():
+    """Configs that differ only in their temperature, seed or length share one program; another
+    shape gets another one (no identity of a freed object can bring back a stale program)."""
+    learner = dataclasses.replace(LEARNER, temperature=0.05)
+    other = dataclasses.replace(
+        CONFIG, seed=9, trials=100, env=dataclasses.replace(ENV, learner=learner)
+    )
+    a, b = rollout.make_trainer(CONFIG), rollout.make_trainer(other)
+    assert a.run_rounds is b.run_rounds and a.config == CONFIG and b.config == other
+    assert rollout.make_trainer(dataclasses.replace(CONFIG, num_envs=3)).run_rounds is not (
+        a.run_rounds
+    )
+
+
+def test_importing_the_package_leaves_jax_alone_and_prints_nothing():
+    """configure_jax() is explicit: an import sets no JAX option, and MJX's notes that the
+    optional warp-lang is missing are not printed."""
+    code = (
+        "import jax, wheelleg_mjx.train, wheelleg_mjx.reproduce, wheelleg_mjx.evaluate;"
+        "print(jax.config.jax_default_matmul_precision);"
+        "wheelleg_mjx.configure_jax();"
+        "print(jax.config.jax_default_matmul_precision)"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["None", "highest"], r.stdout
+    assert "warp" not in r.stdout + r.stderr, r.stdout + r.stderr
 
 
 @pytest.mark.parametrize("rule", ["mean", "sequential"])
@@ -147,7 +213,8 @@ def test_serial_c_mujoco_trainer_learns_like_the_mjx_trainer():
 
 def test_cli_runs_end_to_end(tmp_path):
     out = tmp_path / "run"
-    r = run_cli("--num-envs", "2", "--trials", "2", "--max-trial-time", "0.6", "--out", str(out))
+    # CONFIG's program (2 robots, 0.9 s trials): compiled once for the module, by full_run.
+    r = run_cli("--num-envs", "2", "--trials", "2", "--max-trial-time", "0.9", "--out", str(out))
     assert r.returncode == 0, r.stderr[-2000:]
     assert "[round 1/1]" in r.stdout
     for name in (T.CONFIG_FILE, T.METRICS_FILE, "policy.npz", T.CHECKPOINT_DIR):
