@@ -183,6 +183,32 @@ def test_a_blown_up_robot_does_not_poison_the_shared_weights(rule):
     assert int(m_bad.updates) > 0, "robot 1 never updated the weights"
 
 
+def test_a_round_stops_once_every_robot_has_ended():
+    """Both robots leave the corridor in the first decision: the round stops after it, with
+    the state, the learner and the metrics of the round that runs all its decisions."""
+    trainer = rollout.make_trainer(CONFIG)
+    ts = rollout.init_train_state(trainer, 0)
+    ts = ts._replace(weights=jnp.full_like(ts.weights, 0.01))
+    states = trainer.reset(jnp.array([2.0, 9.0]))
+    qpos = states.data.qpos.at[:, 1].set(jnp.array([0.7, -0.7]))  # beyond the 0.5 m corridor
+    states = states._replace(data=states.data.replace(qpos=qpos), learning=jnp.ones(2, bool))
+    t = jnp.float32(0.01)
+    early = trainer.rollout(ts, states, t, True)
+    full = trainer.rollout(ts, states, t, True, fixed_length=True)
+    assert int(early[2].decisions) == 1
+    assert int(full[2].decisions) == CONFIG.env.decisions_per_trial == 3
+    assert int(early[2].outcomes[E.LATERAL]) == 2 and int(early[2].updates) == 2
+    assert np.abs(np.asarray(early[0].weights - ts.weights)).max() > 0, "no update happened"
+    strip = lambda r: (r[0], r[1], r[2]._replace(decisions=0))  # noqa: E731
+    for path, a, b in zip(
+        [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_leaves_with_path(strip(full))],
+        jax.tree.leaves(strip(early)),
+        jax.tree.leaves(strip(full)),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=path)
+
+
 def test_serial_c_mujoco_trainer_learns_like_the_mjx_trainer():
     """Same model, controller and learner: one greedy trial from the same weights gives the same
     actions and nearly the same update; only float32 MJX vs float64 C contact physics differ."""

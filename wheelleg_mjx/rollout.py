@@ -2,7 +2,8 @@
 
 A round: B robots start at the home pose, each before a step of its own random yaw, and run
 one trial each (a loop over 300 ms decisions, each a ``lax.scan`` over 1 ms physics steps).
-Robots whose trial ends early are parked (masked) until every robot's trial has ended; the
+Robots whose trial ends early are parked (masked) until every robot's trial has ended, and
+the round ends there (a ``lax.while_loop``: at the latest after the trial's decisions); the
 trial count that drives α counts completed trials. ``rounds_per_call`` rounds are scanned
 inside one jitted call. Nothing here writes files or keeps state between calls: the loop,
 the checkpoints and the metrics are :mod:`wheelleg_mjx.runner`'s.
@@ -200,6 +201,21 @@ def park(state: E.EnvState, home: E.EnvState) -> E.EnvState:
     return parked._replace(outcome=state.outcome)
 
 
+def idle_updates(lp: Any, learner: nrbf.LearnerState, skipped: jax.Array) -> nrbf.LearnerState:
+    """The learner as ``skipped`` decisions in which no robot runs would leave it.
+
+    Such a decision changes no weight (every transition is invalid) and ends no trial, but it
+    steps the optimizer: its update count, and α set from the completed trials. A round that
+    stops early applies them here, so that its state is the full-length round's.
+    """
+    opt = learner.opt_state
+    lr = opt.hyperparams["learning_rate"]
+    alpha = jnp.asarray(nrbf.alpha_schedule(lp)(learner.trials_done), jnp.result_type(lr))
+    hyper = {**opt.hyperparams, "learning_rate": jnp.where(skipped > 0, alpha, lr)}
+    opt = opt._replace(count=opt.count + skipped.astype(opt.count.dtype), hyperparams=hyper)
+    return learner._replace(opt_state=opt)
+
+
 def make_trainer(config: TrainConfig) -> Trainer:
     """Build the environment, the NRBF grid, the optimizer and the jitted round functions.
 
@@ -221,8 +237,13 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
     n = env.config.decisions_per_trial
     on_decision = DecisionHook()
 
-    def rollout(ts: TrainState, states: E.EnvState, temperature, learn):
-        """One round from the given robot states: decisions until every trial has ended."""
+    def rollout(ts: TrainState, states: E.EnvState, temperature, learn, fixed_length=False):
+        """One round from the given robot states: decisions until every trial has ended.
+
+        The round stops at the first decision after which no robot is running; with
+        ``fixed_length`` (static) it runs all ``decisions_per_trial`` decisions, parked robots
+        and all, and gives the same result.
+        """
         home = jax.vmap(E.reset, in_axes=(None, 0))(env, states.yaw)
         key, k_act = jax.random.split(ts.key)
 
@@ -231,7 +252,13 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
             beta = states.data.qpos[:, pivot_q]
             k_dec = jax.random.fold_in(k_act, c.k)
             a_sym, a_phys, s, q = nrbf.select_actions(
-                lp, grid, c.learner.weights, states.carry.fx, beta, states.learning, k_dec,
+                lp,
+                grid,
+                c.learner.weights,
+                states.carry.fx,
+                beta,
+                states.learning,
+                k_dec,
                 temperature,
             )
             a_sym, a_phys, hold = nrbf.persist(
@@ -290,7 +317,16 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
             hold=jnp.zeros(b, jnp.int32),
             k=jnp.zeros((), jnp.int32),
         )
-        c, _ = jax.lax.scan(lambda c, _: (decision(c), None), c0, None, length=n)
+        if fixed_length:
+            c, _ = jax.lax.scan(lambda c, _: (decision(c), None), c0, None, length=n)
+        else:  # the round ends as soon as every robot's trial has ended
+            c = jax.lax.while_loop(
+                lambda c: (c.k < n) & jnp.any(c.states.outcome == E.RUNNING), decision, c0
+            )
+            idle = idle_updates(lp, c.learner, n - c.k)
+            c = c._replace(
+                learner=jax.tree.map(lambda i, o: jnp.where(learn, i, o), idle, c.learner)
+            )
         states, m = c.states, c.metrics
         timeouts = jnp.sum(states.outcome == E.RUNNING).astype(jnp.int32)
         trials_done = c.learner.trials_done + timeouts
@@ -324,7 +360,7 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
         env=env,
         grid=grid,
         optimizer=optimizer,
-        rollout=jax.jit(rollout),
+        rollout=jax.jit(rollout, static_argnames="fixed_length"),
         reset=jax.jit(jax.vmap(functools.partial(E.reset, env))),
         run_rounds=jax.jit(run_rounds),
         on_decision=on_decision,

@@ -280,7 +280,8 @@ def _loop(
         (folder / CONFIG_FILE).write_text(json.dumps(c.to_json(), indent=2))
     managers = [checkpointer(folder) for folder in folders]
     stacked_manager = checkpointer(out) if stacked else None
-    steps_per_round = config.physics_steps_per_round
+    # physics steps of one decision of the whole batch (parked robots step too)
+    steps_per_decision = config.num_envs * config.env.physics_steps_per_decision
     rpc = config.rounds_per_call
     device = jax.devices()[0].platform
 
@@ -297,8 +298,10 @@ def _loop(
         jax.block_until_ready(m)
         dt = time.perf_counter() - t
         first = jax.tree.map(lambda x: x[:, 0] if stacked else x[0], m)  # the call's 1st round
+        decisions = np.asarray(m.decisions).sum(axis=-1)  # [R] or [], over the call's rounds
         for i, folder in enumerate(folders):
-            row = metrics_row("eval", one(ts, i), one(first, i), dt, steps_per_round * rpc)
+            steps = int(one(decisions, i)) * steps_per_decision
+            row = metrics_row("eval", one(ts, i), one(first, i), dt, steps)
             _append(folder, row)
         if not stacked:
             log(
@@ -329,7 +332,13 @@ def _loop(
             for r in range(rpc):
                 m_r = jax.tree.map(lambda x, r=r: x[:, r] if stacked else x[r], m)
                 rows = [
-                    metrics_row("train", one(ts, i), one(m_r, i), dt / rpc, steps_per_round)
+                    metrics_row(
+                        "train",
+                        one(ts, i),
+                        one(m_r, i),
+                        dt / rpc,
+                        int(one(m_r, i).decisions) * steps_per_decision,
+                    )
                     for i in range(n)
                 ]
                 for folder, row in zip(folders, rows, strict=True):
@@ -337,10 +346,11 @@ def _loop(
                 if progress_fn is not None:
                     progress_fn(ts, rows, dt)
             if stacked:
+                steps = int(np.asarray(m.decisions).sum()) * steps_per_decision
                 log(
                     f"[round {rounds_done(ts)}/{config.rounds}] {n} runs | training "
                     f"success {mean_sd([r['success_rate'] for r in rows])} | "
-                    f"{n * steps_per_round * rpc / dt / 1e6:.3f} M steps/s"
+                    f"{steps / dt / 1e6:.3f} M steps/s"
                 )
             else:
                 row = rows[0]
