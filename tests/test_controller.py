@@ -6,6 +6,7 @@ Physics runs in C MuJoCo (SerialRobot), never MJX; each jitted function compiles
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 
 import jax
@@ -154,7 +155,7 @@ class Guard:
 
     def __call__(self, bot: SerialRobot) -> None:
         d, ix = bot.d, self.ix
-        roll, pitch = X._roll_pitch(d.qpos, float(d.qpos[ix.pivot_q]))
+        roll, pitch = ctl.roll_pitch(d.qpos[3:7], float(d.qpos[ix.pivot_q]), xp=np)
         self.max_tilt = max(self.max_tilt, abs(roll), abs(pitch))
         self.max_drive = max(self.max_drive, float(np.abs(d.actuator_force[list(ix.drive)]).max()))
         self.max_sea = max(self.max_sea, float(np.abs(d.actuator_force[list(ix.sea)]).max()))
@@ -168,7 +169,7 @@ class Guard:
 
 
 def tilt(bot: SerialRobot) -> tuple[float, float]:
-    return X._roll_pitch(bot.d.qpos, float(bot.d.qpos[bot.ix.pivot_q]))
+    return ctl.roll_pitch(bot.d.qpos[3:7], float(bot.d.qpos[bot.ix.pivot_q]), xp=np)
 
 
 def numpy_wheel_speeds(qpos: np.ndarray, ix: ctl.RobotIndex, action: int) -> np.ndarray:
@@ -184,6 +185,18 @@ def numpy_wheel_speeds(qpos: np.ndarray, ix: ctl.RobotIndex, action: int) -> np.
 # ----------------------------------------------------------------------------- G, G⁺, u₀
 
 
+def _numpy_roll_pitch(qpos: np.ndarray, beta: float) -> tuple[float, float]:
+    """Roll and pitch of the chassis mean frame, by hand: row 2 of R(q) @ Rz(β/2)."""
+    w, x, y, z = qpos[3:7]
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    c, s = math.cos(beta / 2), math.sin(beta / 2)
+    m20 = r20 * c + r21 * s
+    m21 = -r20 * s + r21 * c
+    return math.atan2(m21, r22), math.asin(max(-1.0, min(1.0, -m20)))
+
+
 def test_sense_roll_pitch_matches_numpy_helper(fns, flat_model):
     # The guard's NumPy roll/pitch must be the controller's own; float32 JAX → 1e-5 rad.
     rng = np.random.default_rng(5)
@@ -193,8 +206,9 @@ def test_sense_roll_pitch_matches_numpy_helper(fns, flat_model):
         q[3:7] = quat / np.linalg.norm(quat)
         q[flat_model.joint("pivot").qposadr[0]] = rng.uniform(-0.4, 0.4)
         s = fns["sense"](q, np.zeros(flat_model.nv), np.zeros(4))
-        roll, pitch = X._roll_pitch(q, float(s.beta))
+        roll, pitch = _numpy_roll_pitch(q, float(s.beta))
         assert abs(roll - float(s.roll)) < 1e-5 and abs(pitch - float(s.pitch)) < 1e-5
+        np.testing.assert_allclose(ctl.roll_pitch(q[3:7], float(s.beta), xp=np), (roll, pitch))
 
 
 def test_wheel_positions_match_mujoco_kinematics(fns, flat_model, ix):

@@ -194,7 +194,7 @@ def test_a_round_stops_once_every_robot_has_ended():
     states = states._replace(data=states.data.replace(qpos=qpos), learning=jnp.ones(2, bool))
     t = jnp.float32(0.01)
     early = trainer.rollout(ts, states, t, True)
-    full = trainer.rollout(ts, states, t, True, fixed_length=True)
+    full = trainer.rollout(ts, states, t, True, True)  # fixed_length: the same program
     assert int(early[2].decisions) == 1
     assert int(full[2].decisions) == CONFIG.env.decisions_per_trial == 3
     assert int(early[2].outcomes[E.LATERAL]) == 2 and int(early[2].updates) == 2

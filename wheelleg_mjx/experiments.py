@@ -101,7 +101,7 @@ def _on_step(yaw: float, mirror: bool = False) -> Callable[[SerialRobot, dict], 
         drive, sea = d.actuator_force[list(ix.drive)], d.actuator_force[list(ix.sea)]
         log["max_drive"] = max(log["max_drive"], float(np.max(np.abs(drive))))
         log["max_sea"] = max(log["max_sea"], float(np.max(np.abs(sea))))
-        wheels = d.xpos[robot._wheels]
+        wheels = d.xpos[list(ix.wheel_body)]
         milestones = log["milestones"]
         if "front wheels past block" not in milestones and np.all(wheels[:2, 0] > BLOCK_CLEAR):
             milestones["front wheels past block"] = t

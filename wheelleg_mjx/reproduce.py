@@ -58,7 +58,7 @@ from wheelleg_mjx.runner import (
     checkpointer,
     mean_sd,
     regular_share,
-    train_runs,
+    train,
 )
 
 RESULTS_FILE = "results.json"
@@ -137,7 +137,7 @@ def reproduce(
     """Train the independent ``runs`` of ``config`` at once, then evaluate each greedily.
 
     ``config.env.learner.temperature`` and ``config.seed`` are ignored: each run has its own.
-    The training is :func:`wheelleg_mjx.runner.train_runs`; this adds the summary over runs
+    The training is :func:`wheelleg_mjx.runner.train` with ``runs``; this adds the summary over runs
     (``results.json``), the greedy evaluation on the mirrored track and the learning curve.
     """
     out = pathlib.Path(out)
@@ -199,8 +199,7 @@ def reproduce(
         for temp, vals in _by_temperature(runs, shares).items():
             log(f"{indent}t = {temp:g}: action 1 away from the obstacles {mean_sd(vals)}")
 
-    ts = train_runs(config, runs, out, resume=resume, log=log, progress_fn=on_round,
-                    eval_fn=on_eval)  # fmt: skip
+    ts = train(config, out, resume, log, progress_fn=on_round, eval_fn=on_eval, runs=runs)
     np.save(out / WEIGHTS_FILE, np.asarray(ts.weights))
     g = results["greedy"]
     log(f"greedy evaluation ({config.num_envs} yaws in [0, {config.env.yaw_max}]°):")
@@ -302,9 +301,7 @@ def parse_temperatures(text: str) -> list[float]:
     try:
         values = [float(x) for x in text.split(",") if x.strip()]
     except ValueError:
-        raise UsageError(
-            f"--temperatures must be comma-separated numbers, got {text!r}"
-        ) from None
+        raise UsageError(f"--temperatures must be comma-separated numbers, got {text!r}") from None
     if not values or not all(math.isfinite(v) and v >= 0 for v in values):
         raise UsageError(f"--temperatures must be numbers >= 0, got {text!r}")
     if len(set(values)) != len(values):

@@ -240,9 +240,9 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
     def rollout(ts: TrainState, states: E.EnvState, temperature, learn, fixed_length=False):
         """One round from the given robot states: decisions until every trial has ended.
 
-        The round stops at the first decision after which no robot is running; with
-        ``fixed_length`` (static) it runs all ``decisions_per_trial`` decisions, parked robots
-        and all, and gives the same result.
+        The round stops after the first decision that leaves no robot running; with
+        ``fixed_length`` (a traced bool: the same program) it runs all ``decisions_per_trial``
+        decisions, parked robots and all, and gives the same result.
         """
         home = jax.vmap(E.reset, in_axes=(None, 0))(env, states.yaw)
         key, k_act = jax.random.split(ts.key)
@@ -317,16 +317,15 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
             hold=jnp.zeros(b, jnp.int32),
             k=jnp.zeros((), jnp.int32),
         )
-        if fixed_length:
-            c, _ = jax.lax.scan(lambda c, _: (decision(c), None), c0, None, length=n)
-        else:  # the round ends as soon as every robot's trial has ended
-            c = jax.lax.while_loop(
-                lambda c: (c.k < n) & jnp.any(c.states.outcome == E.RUNNING), decision, c0
-            )
-            idle = idle_updates(lp, c.learner, n - c.k)
-            c = c._replace(
-                learner=jax.tree.map(lambda i, o: jnp.where(learn, i, o), idle, c.learner)
-            )
+
+        # The round ends as soon as every robot's trial has ended (unless ``fixed_length``).
+        def more(c: RoundCarry) -> jax.Array:
+            return (c.k < n) & (fixed_length | jnp.any(c.states.outcome == E.RUNNING))
+
+        c = jax.lax.while_loop(more, decision, c0)
+        idle = idle_updates(lp, c.learner, n - c.k)
+        learner = jax.tree.map(lambda i, o: jnp.where(learn, i, o), idle, c.learner)
+        c = c._replace(learner=learner)
         states, m = c.states, c.metrics
         timeouts = jnp.sum(states.outcome == E.RUNNING).astype(jnp.int32)
         trials_done = c.learner.trials_done + timeouts
@@ -360,7 +359,7 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
         env=env,
         grid=grid,
         optimizer=optimizer,
-        rollout=jax.jit(rollout, static_argnames="fixed_length"),
+        rollout=jax.jit(rollout),
         reset=jax.jit(jax.vmap(functools.partial(E.reset, env))),
         run_rounds=jax.jit(run_rounds),
         on_decision=on_decision,

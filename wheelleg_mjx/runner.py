@@ -1,8 +1,8 @@
 """The training loop around the jitted core: rounds, greedy evaluations, metrics, checkpoints.
 
-One loop serves a single run (:func:`train`, the ``train`` command) and R independent runs
-stacked along a leading axis and trained as one ``vmap``-ped program (:func:`train_runs`, the
-``reproduce`` command). Every run writes the same outputs into its folder: ``config.json``,
+One loop (:func:`train`) serves a single run (the ``train`` command) and R independent runs
+stacked along a leading axis and trained as one ``vmap``-ped program (the ``reproduce``
+command). Every run writes the same outputs into its folder: ``config.json``,
 ``metrics.jsonl`` (a row per training round and per greedy evaluation), orbax ``checkpoints/``
 and, at the end, ``policy.npz``. Progress reaches the caller through callbacks: ``log`` for
 lines of text, ``progress_fn`` after every training round and ``eval_fn`` after every greedy
@@ -208,38 +208,17 @@ def train(
     log: Callable[[str], None] = print,
     progress_fn: ProgressFn | None = None,
     eval_fn: EvalFn | None = None,
+    runs: Sequence[Run] | None = None,
 ) -> TrainState:
-    """Run (or resume) one training run of ``config`` into ``out``; returns the final state."""
-    return _loop(config, None, pathlib.Path(out), resume, log, progress_fn, eval_fn)
+    """Run (or resume) training of ``config`` into ``out``; returns the final state.
 
-
-def train_runs(
-    config: TrainConfig,
-    runs: Sequence[Run],
-    out: pathlib.Path,
-    resume: bool = False,
-    log: Callable[[str], None] = print,
-    progress_fn: ProgressFn | None = None,
-    eval_fn: EvalFn | None = None,
-) -> TrainState:
-    """Train the independent ``runs`` of ``config`` at once (one ``vmap``-ped program).
-
-    Each run writes :func:`train`'s outputs into ``out/runs/<Run.folder>``; ``out`` holds the
-    stacked checkpoints, from which ``resume`` continues. Returns the stacked final state.
-    ``config.env.learner.temperature`` and ``config.seed`` are ignored: each run has its own.
+    With ``runs``, trains those independent runs at once (one ``vmap``-ped program; each
+    run's temperature and seed replace ``config``'s): each writes the outputs of a single run
+    into ``out/runs/<Run.folder>``, ``out`` holds the stacked checkpoints, from which
+    ``resume`` continues, and the state returned is stacked along a leading run axis.
     """
-    return _loop(config, list(runs), pathlib.Path(out), resume, log, progress_fn, eval_fn)
-
-
-def _loop(
-    config: TrainConfig,
-    runs: list[Run] | None,
-    out: pathlib.Path,
-    resume: bool,
-    log: Callable[[str], None],
-    progress_fn: ProgressFn | None,
-    eval_fn: EvalFn | None,
-) -> TrainState:
+    out = pathlib.Path(out)
+    runs = None if runs is None else list(runs)
     trainer = make_trainer(config)
     stacked = runs is not None
     if stacked:
