@@ -9,6 +9,7 @@ serial baseline of ``benchmarks/throughput.py`` all run through it.
 from __future__ import annotations
 
 import collections
+import functools
 import json
 import pathlib
 import sys
@@ -111,6 +112,21 @@ class SerialRobot:
         return out
 
 
+@functools.cache
+def _learner_steps(cfg: E.EnvConfig) -> tuple[Any, Any, Any, Any]:
+    """The serial trainer's jitted steps for one config, compiled once for all its trainers:
+    select and persist an action, learn from a transition, a decision's bookkeeping."""
+    env = E.make_env(cfg)
+    lp = cfg.learner
+    grid, optimizer = nrbf.make_grid(lp.force_scale), nrbf.make_optimizer(lp)
+    return (
+        jax.jit(lambda *a: nrbf.select_actions(lp, grid, *a)),
+        jax.jit(lambda *a: nrbf.persist(lp, *a)),
+        jax.jit(lambda *a: nrbf.q_learning_step(lp, grid, optimizer, *a)),
+        jax.jit(lambda *a: E.end_decision(env, *a)),
+    )
+
+
 class SerialTrainer:
     """The paper's setting: one robot, one trial after another, C MuJoCo on one core.
 
@@ -132,10 +148,7 @@ class SerialTrainer:
         self.trials_done = 0
         self.key = jax.random.PRNGKey(seed)
         self.physics_steps = 0
-        self._select = jax.jit(lambda *a: nrbf.select_actions(lp, self.grid, *a))
-        self._persist = jax.jit(lambda *a: nrbf.persist(lp, *a))
-        self._learn = jax.jit(lambda *a: nrbf.q_learning_step(lp, self.grid, self.optimizer, *a))
-        self._end_decision = jax.jit(lambda *a: E.end_decision(self.env, *a))
+        self._select, self._persist, self._learn, self._end_decision = _learner_steps(cfg)
 
     def _set_yaw(self, yaw: float) -> None:
         m = self.robot.m
