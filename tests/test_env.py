@@ -58,7 +58,8 @@ def test_step_model_poses_the_step_as_the_c_scene_does(env, yaw):
     mx = E.step_model(env, jnp.float32(yaw))
     g = env.step_geom
     assert m.geom(g).name == scenes.STEP_GEOM
-    np.testing.assert_allclose(np.asarray(mx.geom_pos[g]), m.geom_pos[g], atol=2e-6, err_msg="pos")
+    # The XML writes 6 significant digits: 5e-6 m at the step's 4 m.
+    np.testing.assert_allclose(np.asarray(mx.geom_pos[g]), m.geom_pos[g], atol=1e-5, err_msg="pos")
     np.testing.assert_allclose(
         np.asarray(mx.geom_quat[g]), m.geom_quat[g], atol=2e-6, err_msg="quat"
     )
