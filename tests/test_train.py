@@ -166,8 +166,8 @@ def test_a_blown_up_robot_does_not_poison_the_shared_weights(rule):
     # The clean reference: robot 0 takes no part (its trial counts as already over).
     parked = states._replace(outcome=states.outcome.at[0].set(E.TIMEOUT))
     t = jnp.float32(0.01)
-    ts_bad, st_bad, m_bad = trainer.rollout(ts, poisoned, t, True)
-    ts_ref, st_ref, _ = trainer.rollout(ts, parked, t, True)
+    ts_bad, st_bad, m_bad = trainer.rollout(ts, poisoned, t, True, False)
+    ts_ref, st_ref, _ = trainer.rollout(ts, parked, t, True, False)
     assert np.all(np.isfinite(np.asarray(ts_bad.weights)))
     assert int(m_bad.outcomes[E.BLOWUP]) == 1
     assert int(st_bad.outcome[0]) == E.BLOWUP
@@ -193,7 +193,8 @@ def test_a_round_stops_once_every_robot_has_ended():
     qpos = states.data.qpos.at[:, 1].set(jnp.array([0.7, -0.7]))  # beyond the 0.5 m corridor
     states = states._replace(data=states.data.replace(qpos=qpos), learning=jnp.ones(2, bool))
     t = jnp.float32(0.01)
-    early = trainer.rollout(ts, states, t, True)
+    # fixed_length passed, traced: one program for this module's calls of rollout
+    early = trainer.rollout(ts, states, t, True, False)
     full = trainer.rollout(ts, states, t, True, True)  # fixed_length: the same program
     assert int(early[2].decisions) == 1
     assert int(full[2].decisions) == CONFIG.env.decisions_per_trial == 3
@@ -218,7 +219,7 @@ def test_serial_c_mujoco_trainer_learns_like_the_mjx_trainer():
     ts = ts._replace(weights=w0)
     states = trainer.reset(jnp.array([4.0, 4.0]))
     states = states._replace(outcome=states.outcome.at[1].set(E.TIMEOUT))  # one robot only
-    ts_mjx, _, m = trainer.rollout(ts, states, jnp.float32(0.0), True)
+    ts_mjx, _, m = trainer.rollout(ts, states, jnp.float32(0.0), True, False)
     serial = SerialTrainer(ENV)
     serial.weights = w0
     result = serial.trial(0.0, yaw=4.0)
