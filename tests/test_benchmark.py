@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 import subprocess
 import sys
@@ -30,6 +31,11 @@ def test_quick_benchmark_reports_every_row(tmp_path):
         capture_output=True,
         text=True,
         timeout=600,
+        # the checkout's package, not whichever one is installed
+        env={
+            **os.environ,
+            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+        },
     )
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(out.read_text())
