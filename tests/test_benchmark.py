@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 import subprocess
 import sys
 
 import pytest
-from test_train import assert_one_line_error
+from test_train import assert_one_line_error, run_script
 
 ROOT = pathlib.Path(__file__).parents[1]
 
@@ -30,6 +31,11 @@ def test_quick_benchmark_reports_every_row(tmp_path):
         capture_output=True,
         text=True,
         timeout=600,
+        # the checkout's package, not whichever one is installed
+        env={
+            **os.environ,
+            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+        },
     )
     assert r.returncode == 0, r.stderr[-3000:]
     result = json.loads(out.read_text())
@@ -85,13 +91,7 @@ def test_quick_benchmark_reports_every_row(tmp_path):
     ],
 )
 def test_bad_flags_are_refused_in_one_line(args, message):
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "throughput.py"), *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert_one_line_error(r, message)
+    assert_one_line_error(run_script(ROOT / "benchmarks" / "throughput.py", *args), message)
 
 
 @pytest.mark.parametrize(
@@ -104,10 +104,4 @@ def test_bad_flags_are_refused_in_one_line(args, message):
     ],
 )
 def test_hold_at_step_refuses_bad_flags_in_one_line(args, message):
-    r = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "hold_at_step.py"), *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert_one_line_error(r, message)
+    assert_one_line_error(run_script(ROOT / "benchmarks" / "hold_at_step.py", *args), message)

@@ -11,7 +11,9 @@ from test_train import CONFIG, assert_one_line_error, run_cli
 
 from wheelleg_mjx import env as E
 from wheelleg_mjx import reproduce as R
+from wheelleg_mjx import runner
 from wheelleg_mjx import train as T
+from wheelleg_mjx.policy import load_policy
 
 OTHER_T = 0.05  # a second temperature next to CONFIG's
 RUNS = R.make_runs([CONFIG.env.learner.temperature, OTHER_T], CONFIG.seed, 2)
@@ -23,6 +25,10 @@ def reproduction(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro")
     results = R.reproduce(CONFIG, RUNS, out, log=lambda *_: None)
     return out, results
+
+
+def _run_folders(out):
+    return sorted((out / runner.RUNS_DIR).iterdir())
 
 
 def test_runs_are_temperature_major_with_the_same_seeds():
@@ -61,6 +67,19 @@ def test_each_run_is_the_single_trainer_run(reproduction, tmp_path):
         assert sum(counts.values()) == CONFIG.num_envs
     evaluation = [r for r in rows if r["kind"] == "eval"][-1]
     assert g["outcomes_per_run"][-1] == evaluation["outcomes"]
+    # Each run wrote what train writes, in its own folder: the same rows as the summary's.
+    for i, (r, folder) in enumerate(zip(RUNS, _run_folders(out), strict=True)):
+        assert folder.name == r.folder(i)
+        saved = T.TrainConfig.from_json(json.loads((folder / T.CONFIG_FILE).read_text()))
+        assert saved == r.config(CONFIG)
+        np.testing.assert_array_equal(load_policy(folder / "policy.npz").weights, weights[i])
+        assert (folder / T.CHECKPOINT_DIR).is_dir()
+        run_rows = [json.loads(x) for x in (folder / T.METRICS_FILE).read_text().splitlines()]
+        assert [x["kind"] for x in run_rows] == ["train", "train", "eval"]
+        assert [x for x in run_rows if x["kind"] == "train"] == [
+            rnd["per_run"][i] for rnd in results["rounds"]
+        ]
+        assert run_rows[-1]["outcomes"] == g["outcomes_per_run"][i]
 
 
 def test_resume_equals_uninterrupted(reproduction, tmp_path):
@@ -111,13 +130,12 @@ def test_cli_rejects_bad_input_in_one_line(args, message):
     assert_one_line_error(run_cli(*args, module="wheelleg_mjx.reproduce", timeout=120), message)
 
 
-def test_progress_prints_one_line_per_report_for_all_runs(capsys, monkeypatch):
+def test_progress_prints_one_line_per_report_for_all_runs(capsys):
     # Under the vmap over runs the callback runs once per run; one line sums their robots.
-    monkeypatch.setattr(T.PROGRESS, "interval", 0.0)
-    with R._progress_over(2):
-        for k, running in ((10, 3), (10, 4), (20, 1), (20, 0)):
-            T.PROGRESS(k, 200, running)
-    T.PROGRESS(30, 200, 5)  # a single run again after the block
+    progress = runner.DecisionPrinter(interval=0.0, group=2)
+    for k, running in ((10, 3), (10, 4), (20, 1), (20, 0)):
+        progress(k, 200, running)
+    runner.DecisionPrinter(interval=0.0)(30, 200, 5)  # a single run
     assert capsys.readouterr().err.splitlines() == [
         "  ... decision 10/200 of the round, 7 robots still running",
         "  ... decision 20/200 of the round, 1 robots still running",
@@ -126,7 +144,7 @@ def test_progress_prints_one_line_per_report_for_all_runs(capsys, monkeypatch):
 
 
 def test_progress_is_rate_limited_but_shows_each_rounds_first_and_last_decision(capsys):
-    progress = T._Progress(interval=3600.0)
+    progress = runner.DecisionPrinter(interval=3600.0)
     for k in (1, 2, 3, 200, 1, 2, 200):  # two rounds of 200 decisions
         progress(k, 200, 4)
     lines = capsys.readouterr().err.splitlines()

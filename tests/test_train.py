@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import importlib
+import importlib.util
+import io
 import json
 import pathlib
 import subprocess
@@ -15,6 +19,7 @@ import numpy as np
 import pytest
 
 from wheelleg_mjx import env as E
+from wheelleg_mjx import rollout
 from wheelleg_mjx import train as T
 from wheelleg_mjx.model import scenes
 from wheelleg_mjx.policy import load_policy
@@ -27,14 +32,33 @@ CONFIG = T.TrainConfig(env=ENV, num_envs=2, trials=4, seed=3)
 
 
 def run_cli(
-    *args: str, timeout: float = 300, module: str = "wheelleg_mjx.train"
+    *args: str, timeout: float | None = None, module: str = "wheelleg_mjx.train"
 ) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", module, *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    """``python -m module args``, run in this process through ``main(argv)``.
+
+    Its stdout and stderr are captured and its exit code is ``main``'s return value or the
+    code of a SystemExit (argparse's errors and --help). An exception main lets escape fails
+    the test, as the traceback of the command would. ``timeout`` is not enforced.
+    """
+    return run_main(importlib.import_module(module).main, [module, *args])
+
+
+def run_script(path: pathlib.Path, *args: str) -> subprocess.CompletedProcess:
+    """A script's ``main(argv)`` (``python path args``) in this process, as :func:`run_cli`."""
+    spec = importlib.util.spec_from_file_location(f"_script_{path.stem}", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    return run_main(script.main, [str(path), *args])
+
+
+def run_main(main, argv: list[str]) -> subprocess.CompletedProcess:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv[1:])
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
 
 
 def assert_one_line_error(r: subprocess.CompletedProcess, message: str) -> None:
@@ -84,13 +108,56 @@ def test_resume_equals_uninterrupted(full_run, tmp_path):
         )
 
 
+def test_the_runner_trains_what_the_core_computes(full_run):
+    """train() is the compiled rounds of the core, run from init_train_state: bit for bit."""
+    _, ts = full_run
+    trainer = rollout.make_trainer(CONFIG)
+    compiled = rollout.compiled_rounds(trainer)
+    ref = rollout.init_train_state(trainer, CONFIG.seed)
+    for _ in range(CONFIG.rounds):
+        ref, _ = compiled(ref, jnp.float32(CONFIG.env.learner.temperature), True, False)
+    for field in ("weights", "trials_done", "key", "round"):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(ts, field)), np.asarray(getattr(ref, field)), err_msg=field
+        )
+
+
+def test_programs_are_cached_by_value_and_the_temperature_is_an_argument():
+    """Configs that differ only in their temperature, seed or length share one program; another
+    shape gets another one (no identity of a freed object can bring back a stale program)."""
+    learner = dataclasses.replace(LEARNER, temperature=0.05)
+    other = dataclasses.replace(
+        CONFIG, seed=9, trials=100, env=dataclasses.replace(ENV, learner=learner)
+    )
+    a, b = rollout.make_trainer(CONFIG), rollout.make_trainer(other)
+    assert a.run_rounds is b.run_rounds and a.config == CONFIG and b.config == other
+    assert rollout.make_trainer(dataclasses.replace(CONFIG, num_envs=3)).run_rounds is not (
+        a.run_rounds
+    )
+
+
+def test_importing_the_package_leaves_jax_alone_and_prints_nothing():
+    """configure_jax() is explicit: an import sets no JAX option, and MJX's notes that the
+    optional warp-lang is missing are not printed."""
+    code = (
+        "import jax, wheelleg_mjx.train, wheelleg_mjx.reproduce, wheelleg_mjx.evaluate;"
+        "print(jax.config.jax_default_matmul_precision);"
+        "wheelleg_mjx.configure_jax();"
+        "print(jax.config.jax_default_matmul_precision)"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["None", "highest"], r.stdout
+    assert "warp" not in r.stdout + r.stderr, r.stdout + r.stderr
+
+
 @pytest.mark.parametrize("rule", ["mean", "sequential"])
 def test_a_blown_up_robot_does_not_poison_the_shared_weights(rule):
     """NaN in one robot: its trial fails, its increments are masked, the others are untouched."""
     learner = dataclasses.replace(LEARNER, batch_update=rule)
     config = dataclasses.replace(CONFIG, env=dataclasses.replace(ENV, learner=learner))
-    trainer = T.make_trainer(config)
-    ts = T.init_train_state(trainer, 0)
+    trainer = rollout.make_trainer(config)
+    ts = rollout.init_train_state(trainer, 0)
     ts = ts._replace(weights=jnp.full_like(ts.weights, 0.01))
     states = trainer.reset(jnp.array([2.0, 9.0]))
     states = states._replace(learning=jnp.ones(2, bool))  # learn from the first decision on
@@ -99,8 +166,8 @@ def test_a_blown_up_robot_does_not_poison_the_shared_weights(rule):
     # The clean reference: robot 0 takes no part (its trial counts as already over).
     parked = states._replace(outcome=states.outcome.at[0].set(E.TIMEOUT))
     t = jnp.float32(0.01)
-    ts_bad, st_bad, m_bad = trainer.rollout(ts, poisoned, t, True)
-    ts_ref, st_ref, _ = trainer.rollout(ts, parked, t, True)
+    ts_bad, st_bad, m_bad = trainer.rollout(ts, poisoned, t, True, False)
+    ts_ref, st_ref, _ = trainer.rollout(ts, parked, t, True, False)
     assert np.all(np.isfinite(np.asarray(ts_bad.weights)))
     assert int(m_bad.outcomes[E.BLOWUP]) == 1
     assert int(st_bad.outcome[0]) == E.BLOWUP
@@ -116,16 +183,43 @@ def test_a_blown_up_robot_does_not_poison_the_shared_weights(rule):
     assert int(m_bad.updates) > 0, "robot 1 never updated the weights"
 
 
+def test_a_round_stops_once_every_robot_has_ended():
+    """Both robots leave the corridor in the first decision: the round stops after it, with
+    the state, the learner and the metrics of the round that runs all its decisions."""
+    trainer = rollout.make_trainer(CONFIG)
+    ts = rollout.init_train_state(trainer, 0)
+    ts = ts._replace(weights=jnp.full_like(ts.weights, 0.01))
+    states = trainer.reset(jnp.array([2.0, 9.0]))
+    qpos = states.data.qpos.at[:, 1].set(jnp.array([0.7, -0.7]))  # beyond the 0.5 m corridor
+    states = states._replace(data=states.data.replace(qpos=qpos), learning=jnp.ones(2, bool))
+    t = jnp.float32(0.01)
+    # fixed_length passed, traced: one program for this module's calls of rollout
+    early = trainer.rollout(ts, states, t, True, False)
+    full = trainer.rollout(ts, states, t, True, True)  # fixed_length: the same program
+    assert int(early[2].decisions) == 1
+    assert int(full[2].decisions) == CONFIG.env.decisions_per_trial == 3
+    assert int(early[2].outcomes[E.LATERAL]) == 2 and int(early[2].updates) == 2
+    assert np.abs(np.asarray(early[0].weights - ts.weights)).max() > 0, "no update happened"
+    strip = lambda r: (r[0], r[1], r[2]._replace(decisions=0))  # noqa: E731
+    for path, a, b in zip(
+        [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_leaves_with_path(strip(full))],
+        jax.tree.leaves(strip(early)),
+        jax.tree.leaves(strip(full)),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=path)
+
+
 def test_serial_c_mujoco_trainer_learns_like_the_mjx_trainer():
     """Same model, controller and learner: one greedy trial from the same weights gives the same
     actions and nearly the same update; only float32 MJX vs float64 C contact physics differ."""
-    trainer = T.make_trainer(CONFIG)
-    ts = T.init_train_state(trainer, 0)
+    trainer = rollout.make_trainer(CONFIG)
+    ts = rollout.init_train_state(trainer, 0)
     w0 = jax.random.normal(jax.random.PRNGKey(5), ts.weights.shape) * 0.01
     ts = ts._replace(weights=w0)
     states = trainer.reset(jnp.array([4.0, 4.0]))
     states = states._replace(outcome=states.outcome.at[1].set(E.TIMEOUT))  # one robot only
-    ts_mjx, _, m = trainer.rollout(ts, states, jnp.float32(0.0), True)
+    ts_mjx, _, m = trainer.rollout(ts, states, jnp.float32(0.0), True, False)
     serial = SerialTrainer(ENV)
     serial.weights = w0
     result = serial.trial(0.0, yaw=4.0)
@@ -146,7 +240,8 @@ def test_serial_c_mujoco_trainer_learns_like_the_mjx_trainer():
 
 def test_cli_runs_end_to_end(tmp_path):
     out = tmp_path / "run"
-    r = run_cli("--num-envs", "2", "--trials", "2", "--max-trial-time", "0.6", "--out", str(out))
+    # CONFIG's program (2 robots, 0.9 s trials): compiled once for the module, by full_run.
+    r = run_cli("--num-envs", "2", "--trials", "2", "--max-trial-time", "0.9", "--out", str(out))
     assert r.returncode == 0, r.stderr[-2000:]
     assert "[round 1/1]" in r.stdout
     for name in (T.CONFIG_FILE, T.METRICS_FILE, "policy.npz", T.CHECKPOINT_DIR):
@@ -189,7 +284,7 @@ def test_bad_flags_give_one_line_and_exit_2(args, message):
 
 def test_set_changes_parameters_and_is_kept_in_the_config():
     """--set reaches the parameter table, the compiled robot and config.json (hence --resume)."""
-    args = T._parser().parse_args(
+    args = T.parser().parse_args(
         ["--set", "control.k_omega=0.5", "--set", "robot.wheel_mass=0.35"]
         + ["--set", "robot.leg_collisions=true", "--set", "control.k_omega=1.5"]  # last one wins
         + ["--set", "robot.integrator=Euler", "--set", "robot.contact_timeconst=0.02"]
@@ -209,7 +304,7 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
     # Fields with a flag of their own are refused, so that a run has one source for each.
     for text, flag in (("learner.temperature=0.1", "--temperature"), ("track.yaw=5", "--yaw-max")):
         with pytest.raises(T.UsageError, match=flag):
-            T.config_from_args(T._parser().parse_args(["--set", text]))
+            T.config_from_args(T.parser().parse_args(["--set", text]))
     # Values outside eq. (5)'s ranges, or a decision period of no whole number of 1 ms steps.
     for text, problem in (
         ("learner.gamma=1", r"gamma must lie in \[0, 1\)"),
@@ -221,7 +316,7 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
         ("learner.batch_update=median", "batch_update must be one of mean, sequential"),
     ):
         with pytest.raises(T.UsageError, match=problem):
-            T.config_from_args(T._parser().parse_args(["--set", text]))
+            T.config_from_args(T.parser().parse_args(["--set", text]))
 
 
 def test_out_that_is_a_file_is_refused(tmp_path):
