@@ -36,6 +36,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
+from wheelleg_mjx import configure_jax  # noqa: E402
 from wheelleg_mjx import env as E  # noqa: E402
 from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides  # noqa: E402
 
@@ -122,6 +123,7 @@ def time_stage(stage, states: E.EnvState, steps: int, repeats: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_jax()
     p = Parser(prog="benchmarks/step_latency.py", description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="256,1024,4096", help="comma-separated batch sizes")
     p.add_argument("--steps", type=int, default=50, help="steps per timed loop (default 50)")

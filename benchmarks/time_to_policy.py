@@ -41,8 +41,9 @@ import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from wheelleg_mjx import configure_jax  # noqa: E402
 from wheelleg_mjx import env as E  # noqa: E402
-from wheelleg_mjx import train as T  # noqa: E402
+from wheelleg_mjx import rollout as R  # noqa: E402
 from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides  # noqa: E402
 from wheelleg_mjx.serial import SerialTrainer  # noqa: E402
 
@@ -53,7 +54,7 @@ PAPER_MINUTES = 50  # "500 trials ... approximately 50 minutes of computation us
 class Programs:
     """The compiled training round at one batch size and the greedy evaluation round."""
 
-    train: T.Trainer
+    train: R.Trainer
     train_round: object
     evaluate_round: object
     compile_s: float
@@ -62,17 +63,16 @@ class Programs:
 def compile_programs(env: E.EnvConfig, num_envs: int, eval_yaws: int, trials: int) -> Programs:
     """Both rounds, compiled; one program serves both when the sizes agree."""
     t = time.perf_counter()
-    trainer = T.make_trainer(T.TrainConfig(env=env, num_envs=num_envs, trials=trials))
-    ts = T.init_train_state(trainer, 0)
-    train_round = T.compiled_rounds(trainer, ts)
+    trainer = R.make_trainer(R.TrainConfig(env=env, num_envs=num_envs, trials=trials))
+    train_round = R.compiled_rounds(trainer)
     evaluate_round = train_round
     if eval_yaws != num_envs:
-        evaluator = T.make_trainer(T.TrainConfig(env=env, num_envs=eval_yaws, trials=eval_yaws))
-        evaluate_round = T.compiled_rounds(evaluator, ts)
+        evaluator = R.make_trainer(R.TrainConfig(env=env, num_envs=eval_yaws, trials=eval_yaws))
+        evaluate_round = R.compiled_rounds(evaluator)
     return Programs(trainer, train_round, evaluate_round, time.perf_counter() - t)
 
 
-def greedy_success(programs: Programs, ts: T.TrainState) -> float:
+def greedy_success(programs: Programs, ts: R.TrainState) -> float:
     """Greedy success rate at the evaluation round's evenly spaced yaws."""
     _, m = programs.evaluate_round(ts, jnp.float32(0.0), False, True)
     outcomes = np.asarray(m.outcomes[0])
@@ -81,7 +81,7 @@ def greedy_success(programs: Programs, ts: T.TrainState) -> float:
 
 def time_one_seed(programs: Programs, env: E.EnvConfig, seed: int, args) -> dict:
     """Train one seed until the greedy policy meets the target; the wall-time record."""
-    ts = T.init_train_state(programs.train, seed)
+    ts = R.init_train_state(programs.train, seed)
     temperature = jnp.float32(env.learner.temperature)
     t0 = time.perf_counter()
     evals = []
@@ -140,6 +140,7 @@ def bench_serial(env: E.EnvConfig, trials: int, eval_yaws: int, trials_needed) -
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_jax()
     p = Parser(prog="benchmarks/time_to_policy.py", description=__doc__.splitlines()[0])
     p.add_argument(
         "--sizes",
@@ -209,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.max_trial_time is not None:
             lp = dataclasses.replace(env.learner, max_trial_time=args.max_trial_time)
             env = dataclasses.replace(env, learner=lp)
-            T.TrainConfig(env=env)  # checks the trial time
+            R.TrainConfig(env=env)  # checks the trial time
     except ValueError as e:
         p.error(str(e))
 
