@@ -38,7 +38,13 @@ from mujoco import mjx  # noqa: E402
 
 from wheelleg_mjx import configure_jax  # noqa: E402
 from wheelleg_mjx import env as E  # noqa: E402
-from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides  # noqa: E402
+from wheelleg_mjx.cli import (  # noqa: E402
+    Parser,
+    add_set_flag,
+    apply_overrides,
+    parse_sizes,
+    run_record,
+)
 
 REGULAR = 0  # code id of action 1, the regular mode
 STAGE_NAMES = (
@@ -140,11 +146,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=pathlib.Path, default=pathlib.Path("step_latency.json"))
     args = p.parse_args(argv)
     try:
-        sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
-    except ValueError:
-        p.error(f"--sizes must be comma-separated integers, got {args.sizes!r}")
-    if not sizes or min(sizes) <= 0:
-        p.error("--sizes must be positive integers")
+        sizes = parse_sizes(args.sizes)
+    except ValueError as e:
+        p.error(str(e))
     if args.steps <= 0 or args.repeats <= 0:
         p.error("--steps and --repeats must be positive integers")
     if not 0 < args.warmup <= 60:
@@ -165,11 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     env = E.make_env(config)
     device = jax.devices()[0].device_kind
     result = {
-        "device": device,
-        "platform": jax.devices()[0].platform,
-        "date": time.strftime("%Y-%m-%d %H:%M"),
-        "command": " ".join(sys.argv),
-        "jax": jax.__version__,
+        **run_record(),
         "set": args.set,
         "warmup_s": args.warmup,
         "steps": args.steps,

@@ -31,7 +31,6 @@ import json
 import math
 import os
 import pathlib
-import platform
 import sys
 import time
 
@@ -45,7 +44,13 @@ import numpy as np  # noqa: E402
 from wheelleg_mjx import configure_jax, nrbf, rollout  # noqa: E402
 from wheelleg_mjx import env as E  # noqa: E402
 from wheelleg_mjx._mjx import mjx  # noqa: E402
-from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides  # noqa: E402
+from wheelleg_mjx.cli import (  # noqa: E402
+    Parser,
+    add_set_flag,
+    apply_overrides,
+    parse_sizes,
+    run_record,
+)
 from wheelleg_mjx.serial import SerialRobot, SerialTrainer  # noqa: E402
 
 PAPER_TRIALS = 500
@@ -420,13 +425,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.sizes is None:
         args.sizes = "1" if args.quick else ",".join(map(str, DEFAULT_SIZES))
     try:
-        sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
-    except ValueError:
-        p.error(f"--sizes must be comma-separated integers, got {args.sizes!r}")
+        sizes = parse_sizes(args.sizes)
+    except ValueError as e:
+        p.error(str(e))
     if args.quick:
         args.trial_time, args.serial_trials = 0.6, 1
-    if not sizes or min(sizes) <= 0:
-        p.error("--sizes must be positive integers")
     if not 0.3 <= args.trial_time <= 60 or args.serial_trials < 0:
         p.error("--trial-time must be in [0.3, 60] s and --serial-trials ≥ 0")
     for flag in ("iterations", "ls_iterations"):
@@ -471,13 +474,7 @@ def main(argv: list[str] | None = None) -> int:
         """Write what has been measured so far: a sweep cut short still leaves its rows."""
         derive(rows, config)
         result = {
-            "device": device,
-            "platform": jax.devices()[0].platform,
-            "date": time.strftime("%Y-%m-%d %H:%M"),
-            "command": " ".join(sys.argv),
-            "jax": jax.__version__,
-            "mujoco": mujoco.__version__,
-            "python": platform.python_version(),
+            **run_record(),
             "trial_time_s": args.trial_time,
             "knobs": {
                 "solver_iterations": config.robot.solver_iterations,

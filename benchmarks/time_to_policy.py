@@ -38,13 +38,18 @@ os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from wheelleg_mjx import configure_jax  # noqa: E402
 from wheelleg_mjx import env as E  # noqa: E402
 from wheelleg_mjx import rollout as R  # noqa: E402
-from wheelleg_mjx.cli import Parser, add_set_flag, apply_overrides  # noqa: E402
+from wheelleg_mjx.cli import (  # noqa: E402
+    Parser,
+    add_set_flag,
+    apply_overrides,
+    parse_sizes,
+    run_record,
+)
 from wheelleg_mjx.serial import SerialTrainer  # noqa: E402
 
 PAPER_MINUTES = 50  # "500 trials ... approximately 50 minutes of computation using a single core"
@@ -194,11 +199,9 @@ def main(argv: list[str] | None = None) -> int:
         args.max_trials = min(args.max_trials, 4)
         args.max_trial_time = args.max_trial_time or 0.9
     try:
-        sizes = [int(s) for s in (args.sizes or "256,1024,4096").split(",") if s.strip()]
-    except ValueError:
-        p.error(f"--sizes must be comma-separated integers, got {args.sizes!r}")
-    if not sizes or min(sizes) <= 0:
-        p.error("--sizes must be positive integers")
+        sizes = parse_sizes(args.sizes or "256,1024,4096")
+    except ValueError as e:
+        p.error(str(e))
     if args.seeds <= 0 or args.eval_yaws <= 0 or args.max_trials <= 0 or args.serial_trials < 0:
         p.error("--seeds, --eval-yaws and --max-trials must be positive, --serial-trials >= 0")
     if not 0 < args.target <= 1:
@@ -216,13 +219,8 @@ def main(argv: list[str] | None = None) -> int:
 
     device = jax.devices()[0].device_kind
     result = {
-        "device": device,
-        "platform": jax.devices()[0].platform,
+        **run_record(),
         "cpu": platform.processor() or platform.machine(),
-        "date": time.strftime("%Y-%m-%d %H:%M"),
-        "command": " ".join(sys.argv),
-        "jax": jax.__version__,
-        "mujoco": mujoco.__version__,
         "target": args.target,
         "eval_yaws": args.eval_yaws,
         "max_trials": args.max_trials,

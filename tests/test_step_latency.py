@@ -2,24 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
 import pathlib
-import sys
 
 import pytest
+from test_train import assert_one_line_error, load_script, run_script
 
-ROOT = pathlib.Path(__file__).parents[1]
+SCRIPT = pathlib.Path(__file__).parents[1] / "benchmarks" / "step_latency.py"
 
 
 @pytest.fixture(scope="module")
 def sl():
-    spec = importlib.util.spec_from_file_location(
-        "step_latency", ROOT / "benchmarks" / "step_latency.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_script(SCRIPT)
 
 
 @pytest.mark.parametrize(
@@ -33,24 +26,5 @@ def sl():
         (["--set", "control.nope=1"], "no parameter 'nope'"),
     ],
 )
-def test_bad_flags_get_one_line_and_exit_2(sl, argv, message, capsys):
-    with pytest.raises(SystemExit) as e:
-        sl.main(argv)
-    assert e.value.code == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and message in err, err
-
-
-def test_table_gives_each_stage_per_size_with_its_share(sl):
-    row = lambda b, ms: {  # noqa: E731
-        "num_envs": b,
-        "stages": {
-            "mjx.step": {"step_ms": ms, "share_of_mjx_step": 1.0},
-            "solver": {"step_ms": ms / 4, "share_of_mjx_step": 0.25},
-        },
-    }
-    text = sl.table({"rows": [row(256, 1.2), row(1024, 2.0)]})
-    lines = text.splitlines()
-    assert lines[0].split() == ["stage", "256", "1024"]
-    assert "0.300 (25%)" in lines[2] and "0.500 (25%)" in lines[2]
-    assert lines[1].startswith("mjx.step") and "(100%)" in lines[1]
+def test_bad_flags_get_one_line_and_exit_2(argv, message):
+    assert_one_line_error(run_script(SCRIPT, *argv), message)

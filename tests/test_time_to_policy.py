@@ -2,25 +2,18 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import pathlib
-import sys
 
 import pytest
+from test_train import assert_one_line_error, load_script, run_script
 
-ROOT = pathlib.Path(__file__).parents[1]
+SCRIPT = pathlib.Path(__file__).parents[1] / "benchmarks" / "time_to_policy.py"
 
 
 @pytest.fixture(scope="module")
 def ttp():
-    spec = importlib.util.spec_from_file_location(
-        "time_to_policy", ROOT / "benchmarks" / "time_to_policy.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+    return load_script(SCRIPT)
 
 
 def test_summary_counts_only_the_seeds_that_reached_the_target(ttp):
@@ -69,9 +62,5 @@ def test_quick_run_evaluates_after_every_round(ttp, tmp_path, capsys):
         (["--set", "robot.nope=1"], "no parameter 'nope'"),
     ],
 )
-def test_bad_flags_get_one_line_and_exit_2(ttp, argv, message, capsys):
-    with pytest.raises(SystemExit) as e:
-        ttp.main(argv)
-    assert e.value.code == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and message in err, err
+def test_bad_flags_get_one_line_and_exit_2(argv, message):
+    assert_one_line_error(run_script(SCRIPT, *argv), message)

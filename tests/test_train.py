@@ -43,12 +43,18 @@ def run_cli(
     return run_main(importlib.import_module(module).main, [module, *args])
 
 
-def run_script(path: pathlib.Path, *args: str) -> subprocess.CompletedProcess:
-    """A script's ``main(argv)`` (``python path args``) in this process, as :func:`run_cli`."""
+def load_script(path: pathlib.Path):
+    """A script (``benchmarks/x.py``) imported as a module, registered so dataclasses work."""
     spec = importlib.util.spec_from_file_location(f"_script_{path.stem}", path)
     script = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = script
     spec.loader.exec_module(script)
-    return run_main(script.main, [str(path), *args])
+    return script
+
+
+def run_script(path: pathlib.Path, *args: str) -> subprocess.CompletedProcess:
+    """A script's ``main(argv)`` (``python path args``) in this process, as :func:`run_cli`."""
+    return run_main(load_script(path).main, [str(path), *args])
 
 
 def run_main(main, argv: list[str]) -> subprocess.CompletedProcess:

@@ -153,3 +153,34 @@ class Parser(argparse.ArgumentParser):
     def error(self, message: str):
         sys.stderr.write(f"{self.prog}: error: {message}\n")
         raise SystemExit(2)
+
+
+def parse_sizes(text: str) -> list[int]:
+    """``--sizes``: comma-separated positive batch sizes; ValueError with a one-line message."""
+    try:
+        sizes = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise ValueError(f"--sizes must be comma-separated integers, got {text!r}") from None
+    if not sizes or min(sizes) <= 0:
+        raise ValueError("--sizes must be positive integers")
+    return sizes
+
+
+def run_record() -> dict[str, Any]:
+    """Where and how a benchmark ran: the device, the date, the command and the versions."""
+    import platform
+    import time
+
+    import jax
+    import mujoco
+
+    device = jax.devices()[0]
+    return {
+        "device": device.device_kind,
+        "platform": device.platform,
+        "date": time.strftime("%Y-%m-%d %H:%M"),
+        "command": " ".join(sys.argv),
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "python": platform.python_version(),
+    }
