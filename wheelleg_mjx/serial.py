@@ -195,18 +195,38 @@ class SerialRobot:
 
 
 @functools.cache
-def _learner_steps(cfg: E.EnvConfig) -> tuple[Any, Any, Any, Any]:
-    """The serial trainer's jitted steps for one config, compiled once for all its trainers:
-    select and persist an action, learn from a transition, a decision's bookkeeping."""
+def _learner_steps(cfg: E.EnvConfig) -> tuple[Any, Any]:
+    """The serial trainer's two jitted steps for one config, compiled once for all its trainers.
+
+    ``choose`` draws the decision's action (eq. 6, then :func:`nrbf.persist`); ``learn`` does
+    the decision's bookkeeping (:func:`env.end_decision`) and its eq. (5) update. Two calls per
+    decision around the physics, with NumPy in and out, keep Python's share of a serial trial
+    small.
+    """
     env = E.make_env(cfg)
     lp = cfg.learner
     grid, optimizer = nrbf.make_grid(lp.force_scale), nrbf.make_optimizer(lp)
-    return (
-        jax.jit(lambda *a: nrbf.select_actions(lp, grid, *a)),
-        jax.jit(lambda *a: nrbf.persist(lp, *a)),
-        jax.jit(lambda *a: nrbf.q_learning_step(lp, grid, optimizer, *a)),
-        jax.jit(lambda *a: E.end_decision(env, *a)),
-    )
+
+    def choose(weights, fx, beta, learning, key, k, temperature, prev_a, hold):
+        beta, learning = beta[None], learning[None]
+        key = jax.random.fold_in(key, k)
+        a_sym, a_phys, s, q = nrbf.select_actions(
+            lp, grid, weights, fx[None], beta, learning, key, temperature
+        )
+        a_sym, a_phys, hold = nrbf.persist(
+            lp, a_sym, a_phys, beta, prev_a, hold, learning, temperature
+        )
+        return a_sym, a_phys, s, q, hold
+
+    def learn(learner, state, kinematics, carry, s, q, a_sym):
+        state, dec = E.end_decision(env, state, kinematics, carry)
+        b = jax.tree.map(lambda x: jnp.asarray(x)[None], dec)  # B = 1
+        transition = nrbf.Transition(
+            s, q, a_sym, b.reward, b.fx, b.beta, b.terminal, b.valid, b.end_value
+        )
+        return state, dec.valid, nrbf.q_learning_step(lp, grid, optimizer, learner, transition)
+
+    return jax.jit(choose), jax.jit(learn)
 
 
 class SerialTrainer:
@@ -230,7 +250,7 @@ class SerialTrainer:
         self.trials_done = 0
         self.key = jax.random.PRNGKey(seed)
         self.physics_steps = 0
-        self._select, self._persist, self._learn, self._end_decision = _learner_steps(cfg)
+        self._choose, self._learn = _learner_steps(cfg)
 
     def _set_yaw(self, yaw: float) -> None:
         m = self.robot.m
@@ -256,40 +276,34 @@ class SerialTrainer:
             outcome=jnp.int32(E.RUNNING),
         )
         rewards, actions = [], []
-        prev_a, hold = jnp.asarray([-1], jnp.int32), jnp.asarray([0], jnp.int32)
-        t = jnp.float32(temperature)
+        prev_a, hold = np.asarray([-1], np.int32), np.asarray([0], np.int32)
+        t = np.float32(temperature)
+        learner = nrbf.LearnerState(self.weights, self.opt_state, np.int32(self.trials_done))
         for k in range(cfg.decisions_per_trial):
-            beta = jnp.asarray([r.d.qpos[r.ix.pivot_q]])
-            learning = state.learning[None]
-            key = jax.random.fold_in(k_act, k)
-            a_sym, a_phys, s, q = self._select(
-                self.weights, state.carry.fx[None], beta, learning, key, t
+            a_sym, a_phys, s, q, hold = self._choose(
+                learner.weights,
+                state.carry.fx,
+                np.float32(r.d.qpos[r.ix.pivot_q]),
+                state.learning,
+                k_act,
+                np.int32(k),
+                t,
+                prev_a,
+                hold,
             )
-            a_sym, a_phys, hold = self._persist(a_sym, a_phys, beta, prev_a, hold, learning, t)
             prev_a = a_phys
-            info = r.decide(int(a_phys[0]))
+            action = int(a_phys[0])
+            info = r.decide(action)
             self.physics_steps += cfg.physics_steps_per_decision
-            state, dec = self._end_decision(state, self._kinematics(), r.carry)
-            learner = nrbf.LearnerState(self.weights, self.opt_state, jnp.int32(self.trials_done))
-            batch = jax.tree.map(lambda x: jnp.asarray(x)[None], dec)  # B = 1
-            transition = nrbf.Transition(
-                s,
-                q,
-                a_sym,
-                batch.reward,
-                batch.fx,
-                batch.beta,
-                batch.terminal,
-                batch.valid,
-                batch.end_value,
+            state, valid, learner = self._learn(
+                learner, state, self._kinematics(), r.carry, s, q, a_sym
             )
-            learner = self._learn(learner, transition)
-            self.weights, self.opt_state = learner.weights, learner.opt_state
-            if bool(dec.valid):
+            if bool(valid):
                 rewards.append(info.reward)
-                actions.append(int(a_phys[0]))
+                actions.append(action)
             if int(state.outcome) != E.RUNNING:
                 break
+        self.weights, self.opt_state = learner.weights, learner.opt_state
         self.trials_done += 1
         outcome = int(state.outcome)
         return {
