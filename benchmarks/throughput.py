@@ -394,6 +394,11 @@ def main(argv: list[str] | None = None) -> int:
         "--no-ceiling", action="store_true", help="skip the bare mjx.step runs (both ceilings)"
     )
     p.add_argument(
+        "--serial-only",
+        action="store_true",
+        help="only the serial rows (fused trainer, per-step trainer, bare mj_step): no MJX",
+    )
+    p.add_argument(
         "--quick",
         action="store_true",
         help="CPU smoke run: size 1, 0.6 s trials, one serial trial",
@@ -432,6 +437,8 @@ def main(argv: list[str] | None = None) -> int:
         args.trial_time, args.serial_trials = 0.6, 1
     if not 0.3 <= args.trial_time <= 60 or args.serial_trials < 0:
         p.error("--trial-time must be in [0.3, 60] s and --serial-trials ≥ 0")
+    if args.serial_only and not args.serial_trials:
+        p.error("--serial-only needs --serial-trials ≥ 1")
     for flag in ("iterations", "ls_iterations"):
         if getattr(args, flag) is not None and getattr(args, flag) <= 0:
             p.error(f"--{flag.replace('_', '-')} must be a positive integer")
@@ -498,6 +505,8 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
         save()
+    if args.serial_only:
+        sizes = []
     out_of_memory = False
     for b in sizes:
         if out_of_memory:
