@@ -88,6 +88,7 @@ def test_quick_benchmark_reports_every_row(tmp_path):
         (["--matmul-precision", "tf32"], "--matmul-precision"),
         (["--set", "robot.contact_timeconst=0"], "contact_timeconst must be at least"),
         (["--set", "robot.no_such=1"], "robot has no parameter 'no_such'"),
+        (["--serial-only", "--serial-trials", "0"], "--serial-only needs"),
     ],
 )
 def test_bad_flags_are_refused_in_one_line(args, message):
