@@ -85,7 +85,7 @@ class RobotParams:
         "standing robot's wheels sink 0.06 mm into the ground. Until 2026-12-14 it was 0.005 s; "
         "0.01 s passes every model and controller test and made the trainer 13% faster on an "
         "H100 (2.88 → 3.24 M steps/s at 16,384 robots, one machine), while MuJoCo's default "
-        "0.02 s fails four of them (benchmarks/RESULTS.md, measured 2026-12-14)",
+        "0.02 s fails four of them (docs/decisions.md, measured 2026-12-14)",
         "contact solref time constant",
     )
     contact_dampratio: float = param(
@@ -213,7 +213,7 @@ class RobotParams:
         "-",
         "assumed: a cap, not a target. From its warm start a converged step needed at most 7 "
         "(36 s of the hand rule, C MuJoCo); a cap of 4 left 1% of steps off by more than "
-        "0.19 rad/s after one step (benchmarks/RESULTS.md, measured 2026-12-14)",
+        "0.19 rad/s after one step (docs/decisions.md, measured 2026-12-14)",
         "constraint solver iterations, at most",
     )
     ls_iterations: int = param(
@@ -221,7 +221,7 @@ class RobotParams:
         "-",
         "assumed: 4 instead of 8 made the trainer 8% faster on an H100 (2.65 → 2.86 M steps/s "
         "at 16,384 robots, one machine) with every model and controller test passing at "
-        "tolerance 1e-6 (benchmarks/RESULTS.md, measured 2026-12-14)",
+        "tolerance 1e-6 (docs/decisions.md, measured 2026-12-14)",
         "line-search iterations of the solver",
     )
     integrator: str = param(
@@ -238,7 +238,7 @@ class RobotParams:
         "assumed, 100× MuJoCo's default 1e-8: a batched MJX solver iterates until its slowest "
         "robot converges, and 1e-6 made the trainer 16% faster on an H100 (2.27 → 2.63 M "
         "steps/s at 16,384 robots, one machine) with every model and controller test passing "
-        "(benchmarks/RESULTS.md, measured 2026-12-14)",
+        "(docs/decisions.md, measured 2026-12-14)",
         "constraint solver tolerance (cost improvement and gradient)",
     )
 
