@@ -235,6 +235,7 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
     optimizer = nrbf.make_optimizer(lp)
     pivot_q = env.ix.pivot_q
     n = env.config.decisions_per_trial
+    n_outcomes = len(E.OUTCOME_NAMES)
     on_decision = DecisionHook()
 
     def rollout(ts: TrainState, states: E.EnvState, temperature, learn, fixed_length=False):
@@ -280,7 +281,9 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
             x = new_states.data.qpos[:, 0]
             m = m._replace(
                 outcomes=m.outcomes
-                + jnp.sum(ended[:, None] & (new_states.outcome[:, None] == jnp.arange(6)), 0),
+                + jnp.sum(
+                    ended[:, None] & (new_states.outcome[:, None] == jnp.arange(n_outcomes)), 0
+                ),
                 reward_sum=m.reward_sum + jnp.sum(jnp.where(valid, dec.reward, 0.0)),
                 updates=m.updates + jnp.sum(valid),
                 action_counts=m.action_counts + count_actions(valid, a_phys),
@@ -297,11 +300,11 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
 
         m0 = RoundMetrics(
             trials=jnp.asarray(b, jnp.int32),
-            outcomes=jnp.zeros(6, jnp.int32),
+            outcomes=jnp.zeros(n_outcomes, jnp.int32),
             reward_sum=jnp.zeros((), jnp.float32),
             updates=jnp.zeros((), jnp.int32),
-            action_counts=jnp.zeros(7, jnp.int32),
-            free_action_counts=jnp.zeros(7, jnp.int32),
+            action_counts=jnp.zeros(nrbf.N_ACTIONS, jnp.int32),
+            free_action_counts=jnp.zeros(nrbf.N_ACTIONS, jnp.int32),
             switches=jnp.zeros((), jnp.int32),
             progress_sum=jnp.zeros((), jnp.float32),
             alpha=jnp.zeros((), jnp.float32),
