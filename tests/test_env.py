@@ -24,13 +24,19 @@ def decide(env):
     return jax.jit(lambda state, a: E.decide(env, state, a))
 
 
-def test_the_hand_rule_crossing_in_mjx_ends_in_success(env, decide):
+@pytest.fixture(scope="module")
+def reset(env):
+    """One program: unjitted, MJX's forward pass dispatches (and compiles) op by op."""
+    return jax.jit(lambda yaw: E.reset(env, yaw))
+
+
+def test_the_hand_rule_crossing_in_mjx_ends_in_success(env, decide, reset):
     """The rule of ``experiments.force_rule`` drives one MJX robot down the track (yaw 0).
 
     ``trial_outcome`` must say SUCCESS at the decision where all four wheels are on the step
     (measured in C MuJoCo with the defaults: about 20 s), and not before.
     """
-    state = E.reset(env, jnp.float32(0.0))
+    state = reset(jnp.float32(0.0))
     rear, outcomes = X.NO_REAR, []
     for k in range(env.config.decisions_per_trial):
         fx = np.asarray(state.carry.fx)

@@ -432,6 +432,36 @@ def test_one_robot_updates_alike_under_both_rules(grid: nrbf.Grid, rule: str) ->
     np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.parametrize("rule", ["mean", "sequential"])
+def test_a_blown_up_robot_leaves_the_update_of_the_others_unchanged(grid, rule: str) -> None:
+    """Robot 0's transition is NaN everywhere (its physics blew up) and invalid: the update
+    equals robot 1's alone, under both rules (the MJX round builds this Transition)."""
+    s, s_next, w0, actions, rewards, terminal, _ = _sequential_case(2, seed=7)
+    rp = dataclasses.replace(P, batch_update=rule)
+    opt = nrbf.make_optimizer(rp)
+    w0 = jnp.asarray(w0)
+    fx_next = np.stack([np.full(4, np.nan), [s_next[1, 1] + s_next[1, 0], s_next[1, 2], 0, 0]])
+    beta_next = np.array([np.nan, 0.1])
+    nan = np.full_like(s[0], np.nan)
+    both = nrbf.Transition(
+        s=jnp.asarray(np.stack([nan, s[1]])),
+        q=jnp.stack([jnp.full(7, jnp.nan), nrbf.q_values(w0, jnp.asarray(s[1]), grid)]),
+        a_sym=jnp.asarray(actions),
+        reward=jnp.asarray([np.nan, rewards[1]], jnp.float32),
+        fx_next=jnp.asarray(fx_next, jnp.float32),
+        beta_next=jnp.asarray(beta_next, jnp.float32),
+        terminal=jnp.asarray(terminal),
+        valid=jnp.array([False, True]),
+        end_value=jnp.asarray([np.nan, 0.0], jnp.float32),
+    )
+    alone = jax.tree.map(lambda x: x[1:] if x.ndim else x, both)
+    learner = nrbf.LearnerState(w0, opt.init(w0), jnp.int32(3))
+    step = jax.jit(lambda t: nrbf.q_learning_step(rp, grid, opt, learner, t).weights)
+    got, want = np.asarray(step(both)), np.asarray(step(alone))
+    assert np.all(np.isfinite(got)) and np.abs(want - np.asarray(w0)).max() > 0
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9)
+
+
 @pytest.mark.parametrize("k", [0, 1, 10, 500])
 def test_alpha_follows_completed_trials(k: int) -> None:
     opt = nrbf.make_optimizer(P)

@@ -157,12 +157,12 @@ def test_importing_the_package_leaves_jax_alone_and_prints_nothing():
     assert "warp" not in r.stdout + r.stderr, r.stdout + r.stderr
 
 
-@pytest.mark.parametrize("rule", ["mean", "sequential"])
-def test_a_blown_up_robot_does_not_poison_the_shared_weights(rule):
-    """NaN in one robot: its trial fails, its increments are masked, the others are untouched."""
-    learner = dataclasses.replace(LEARNER, batch_update=rule)
-    config = dataclasses.replace(CONFIG, env=dataclasses.replace(ENV, learner=learner))
-    trainer = rollout.make_trainer(config)
+def test_a_blown_up_robot_does_not_poison_the_shared_weights():
+    """NaN in one robot: its trial fails, its increments are masked, the others are untouched.
+
+    The learning rule (CONFIG's "mean") only sees the decision's Transition; that an invalid
+    NaN transition changes neither rule's update is test_nrbf's, without physics."""
+    trainer = rollout.make_trainer(CONFIG)
     ts = rollout.init_train_state(trainer, 0)
     ts = ts._replace(weights=jnp.full_like(ts.weights, 0.01))
     states = trainer.reset(jnp.array([2.0, 9.0]))
