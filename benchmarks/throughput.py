@@ -156,7 +156,9 @@ def bench_trainer(config: E.EnvConfig, b: int) -> tuple[dict, jax.Array]:
     ts, m = compiled(ts, temperature, True, False)
     jax.block_until_ready(ts.weights)
     run_s = time.perf_counter() - t
-    steps = cfg.physics_steps_per_round
+    # A round ends when its last robot does: count the decisions it ran (parked robots step
+    # too), not the full trial length.
+    steps = int(np.asarray(m.decisions)[0]) * b * config.physics_steps_per_decision
     row = _row("MJX trainer", b, compile_s, run_s, steps)
     row["blowups"] = int(np.asarray(m.outcomes)[0, E.BLOWUP])
     row["action_shares"] = _action_shares(np.asarray(m.action_counts)[0])
