@@ -390,21 +390,33 @@ class LearnerParams:
         "a success ends the returns of eq. (5) (no γ·max Q(s', ·) term)",
     )
     initial_q: str = param(
-        "zero",
+        "flat",
         "-",
-        "assumed: the paper does not give the initial weights. 'zero': every Q-value starts at 0. "
+        "calibrated (C6, docs/calibration.md; the paper does not give the initial weights). "
         "'flat': each action starts at its return on flat ground, R/(1 − γ) with R of eq. (4) "
         "at its own V_d (the full V_d for action 1, the slowed one for actions 2-7): the "
         "regular mode is preferred wherever nothing was learned, and a crossing action is "
-        "tried where the regular mode has been found to stall",
+        "tried where the regular mode has been found to stall, the prior the paper's rule "
+        "'any other action only when the robot is likely to be blocked' states. 'zero': every "
+        "Q-value starts at 0. Measured 2026-12-17 with the serial learner (C MuJoCo, eq. (6) "
+        "at t = 0.01, 500 trials of 40 s; docs/calibration.md), both with failure_value 0, "
+        "seeds 0-3: the greedy policies crossed 42 of the paper's 56 cases with 'flat', 24 "
+        "with 'zero' (benchmarks/results/serial-cpu-2026-12-17/)",
         "initial NRBF weights",
     )
     failure_value: float = param(
-        0.0,
+        -0.3,
         "m²/s²",
-        "assumed: eq. (5) does not say what a trial that ends by failure (the CoM 0.5 m "
-        "sideways, tipped over) is worth after its last transition. 0 ends the returns there, "
-        "as if the robot stood still for ever after",
+        "calibrated (C6, docs/calibration.md; eq. (5) does not say what a trial that ends by "
+        "failure, the CoM 0.5 m sideways or tipped over, is worth after its last transition). "
+        "−0.3 is minus the return of driving on at full speed, 0.3²/(1 − γ) = 0.09/0.3: a "
+        "failure costs what the rest of the trial would have earned. 0 ends the returns there, "
+        "as if the robot stood still for ever after, so that at an obstacle, where stalling is "
+        "worth about 0, leaving the corridor costs nothing and earns v_x² on the way. Measured "
+        "2026-12-17 with the serial learner (as for initial_q; initial_q flat, eight seeds): C6 "
+        "does not separate the two (greedy policies crossing 82 against 79 of 112 cases), but "
+        "with −0.3 training succeeds more (median 105.5 against 94 of 500 trials) and leaves "
+        "the corridor half as often (median 9 against 17.5 of the last 100 trials)",
         "V(s') in the TD target of eq. (5) when a trial ends by failure",
     )
     batch_update: str = param(
