@@ -156,9 +156,7 @@ def bench_trainer(config: E.EnvConfig, b: int) -> tuple[dict, jax.Array]:
     ts, m = compiled(ts, temperature, True, False)
     jax.block_until_ready(ts.weights)
     run_s = time.perf_counter() - t
-    # A round ends when its last robot does: count the decisions it ran (parked robots step
-    # too), not the full trial length.
-    steps = int(np.asarray(m.decisions)[0]) * b * config.physics_steps_per_decision
+    steps = cfg.physics_steps(np.asarray(m.decisions)[0])  # the round may end early
     row = _row("MJX trainer", b, compile_s, run_s, steps)
     row["blowups"] = int(np.asarray(m.outcomes)[0, E.BLOWUP])
     row["action_shares"] = _action_shares(np.asarray(m.action_counts)[0])

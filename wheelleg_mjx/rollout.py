@@ -57,6 +57,11 @@ class TrainConfig:
         calls = math.ceil(self.trials / (self.num_envs * self.rounds_per_call))
         return calls * self.rounds_per_call
 
+    def physics_steps(self, decisions: int) -> int:
+        """Physics steps the batch ran in ``decisions`` decisions: a round runs until its last
+        robot ends, and the robots already ended (parked) step too."""
+        return int(decisions) * self.num_envs * self.env.physics_steps_per_decision
+
     @property
     def physics_steps_per_round(self) -> int:
         """Physics steps of a round in which every robot runs the full trial length."""

@@ -259,8 +259,6 @@ def train(
         (folder / CONFIG_FILE).write_text(json.dumps(c.to_json(), indent=2))
     managers = [checkpointer(folder) for folder in folders]
     stacked_manager = checkpointer(out) if stacked else None
-    # physics steps of one decision of the whole batch (parked robots step too)
-    steps_per_decision = config.num_envs * config.env.physics_steps_per_decision
     rpc = config.rounds_per_call
     device = jax.devices()[0].platform
 
@@ -279,7 +277,7 @@ def train(
         first = jax.tree.map(lambda x: x[:, 0] if stacked else x[0], m)  # the call's 1st round
         decisions = np.asarray(m.decisions).sum(axis=-1)  # [R] or [], over the call's rounds
         for i, folder in enumerate(folders):
-            steps = int(one(decisions, i)) * steps_per_decision
+            steps = config.physics_steps(one(decisions, i))
             row = metrics_row("eval", one(ts, i), one(first, i), dt, steps)
             _append(folder, row)
         if not stacked:
@@ -316,7 +314,7 @@ def train(
                         one(ts, i),
                         one(m_r, i),
                         dt / rpc,
-                        int(one(m_r, i).decisions) * steps_per_decision,
+                        config.physics_steps(one(m_r, i).decisions),
                     )
                     for i in range(n)
                 ]
@@ -325,7 +323,7 @@ def train(
                 if progress_fn is not None:
                     progress_fn(ts, rows, dt)
             if stacked:
-                steps = int(np.asarray(m.decisions).sum()) * steps_per_decision
+                steps = config.physics_steps(np.asarray(m.decisions).sum())
                 log(
                     f"[round {rounds_done(ts)}/{config.rounds}] {n} runs | training "
                     f"success {mean_sd([r['success_rate'] for r in rows])} | "
