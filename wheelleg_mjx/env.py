@@ -31,7 +31,7 @@ OUTCOME_NAMES = ("running", "success", "lateral", "tipped", "timeout", "blowup")
 MJX_INTEGRATORS = ("Euler", "implicitfast")  # MJCF spellings; what both MJX and C MuJoCo run
 BATCH_UPDATES = ("mean", "sequential")  # LearnerParams.batch_update
 CONES = ("pyramidal", "elliptic")  # RobotParams.cone, MJCF spellings
-INITIAL_Q = ("zero", "flat")  # LearnerParams.initial_q
+INITIAL_Q = ("zero", "flat", "regular")  # LearnerParams.initial_q
 OBSTACLE_CONTACT_DISTANCE = 1e-3  # m: a wheel this close to an obstacle touches it
 
 
@@ -350,8 +350,18 @@ def flat_ground_returns(config: EnvConfig) -> np.ndarray:
 
 
 def initial_weights(config: EnvConfig, n_units: int) -> jax.Array:
-    """The NRBF weights ``[n_units, 7]`` a run starts from (``learner.initial_q``)."""
-    q0 = flat_ground_returns(config) if config.learner.initial_q == "flat" else None
+    """The NRBF weights ``[n_units, 7]`` a run starts from (``learner.initial_q``).
+
+    "zero": every Q-value 0. "flat": every action at its flat-ground return
+    (:func:`flat_ground_returns`). "regular": action 1 at its flat-ground return, the crossing
+    actions 2-7 at 0, the return of a robot that makes no progress.
+    """
+    kind = config.learner.initial_q
+    if kind == "zero":
+        return nrbf.init_weights(n_units, None)
+    q0 = flat_ground_returns(config)
+    if kind == "regular":
+        q0 = np.where(np.arange(q0.shape[0]) == ctl.ADVANCE, q0, 0.0).astype(np.float32)
     return nrbf.init_weights(n_units, q0)
 
 
