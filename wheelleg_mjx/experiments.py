@@ -38,9 +38,10 @@ def advance_only(info: StepInfo | None, robot: SerialRobot) -> int:
 
 
 NO_REAR = -1  # force_rule's memory when it is freeing no rear wheel
+FREE_CAP = 12  # decisions (3.6 s) the rule frees one rear wheel before it turns the pivot
 
 
-def force_rule(fx: Any, beta: Any, rear: Any, xp=np) -> tuple[Any, Any]:
+def force_rule(fx: Any, beta: Any, memory: Any, xp=np) -> tuple[Any, Any]:
     """One decision of the hand-written rule on the filtered eq. (1) forces ``fx`` ``[4]``.
 
     lo = argmin f_x. If f_x[lo] > −THRESHOLD N, action 0. A front wheel held back: action 5
@@ -49,21 +50,31 @@ def force_rule(fx: Any, beta: Any, rear: Any, xp=np) -> tuple[Any, Any]:
     (action 3 for RL, 4 for RR) and keep freeing it while it is still held (f_x below
     −THRESHOLD/2), even if the other rear wheel meets a larger force meanwhile: a rear wheel
     half-way up the step's edge pushes less than the one still at its foot, and turning away
-    from it drops it back down. ``rear`` (the rear leg being freed, or ``NO_REAR``) is the
-    rule's only memory. Returns (action, rear). Pure: ``xp`` is numpy (the C-MuJoCo
-    experiments) or jax.numpy (the batched feasibility checks).
+    from it drops it back down. A rear wheel still held after FREE_CAP decisions of freeing
+    is not climbing: the rule then turns the pivot towards it for one decision (action 6 for
+    RR, 5 for RL), which moves the other wheels of its side, and starts again.
+
+    ``memory`` is the rule's only state: ``NO_REAR``, or leg + 4·n while it has freed rear
+    leg ``leg`` (2 or 3) for n decisions. Returns (action, memory). Pure: ``xp`` is numpy (the
+    C-MuJoCo experiments) or jax.numpy (the batched feasibility checks).
     """
     th = THRESHOLD
     lo = xp.argmin(fx)
-    keep = (rear >= 0) & (fx[xp.clip(rear, 0, 3)] < -th / 2)
+    held = memory >= 0
+    leg = xp.where(held, memory % 4, 0)
+    n = xp.where(held, memory // 4, 0)
+    keep = held & (fx[leg] < -th / 2)
     free = xp.where(lo == 2, ctl.FREE_RL, ctl.FREE_RR)
     both_front = (fx[0] < -th) & (fx[1] < -th) & (xp.abs(beta) < PIVOT_LEAD)
     relieve = xp.where(lo == 1, ctl.RELIEVE_FR_RL, ctl.RELIEVE_FL_RR)
     front = xp.where(both_front, ctl.PIVOT_LEFT, relieve)
     action = xp.where(fx[lo] > -th, ctl.ADVANCE, xp.where(lo < 2, front, free))
     new_rear = xp.where((fx[lo] <= -th) & (lo >= 2), lo, NO_REAR)
-    action = xp.where(keep, xp.where(rear == 2, ctl.FREE_RL, ctl.FREE_RR), action)
-    return action, xp.where(keep, rear, new_rear)
+    escape = keep & (n + 1 >= FREE_CAP)
+    action = xp.where(keep, xp.where(leg == 2, ctl.FREE_RL, ctl.FREE_RR), action)
+    action = xp.where(escape, xp.where(leg == 3, ctl.PIVOT_RIGHT, ctl.PIVOT_LEFT), action)
+    memory = xp.where(keep, leg + 4 * (n + 1), new_rear)
+    return action, xp.where(escape, NO_REAR, memory)
 
 
 class ForceRule:
@@ -77,6 +88,7 @@ class ForceRule:
             self.rear = NO_REAR
             return ctl.ADVANCE
         action, self.rear = force_rule(info.fx, info.beta, self.rear)
+        self.rear = int(self.rear)
         return int(action)
 
 
