@@ -33,6 +33,8 @@ FIELDS = {
     "time_s",
     "mean_reward",
     "actions",
+    "stage",
+    "end",
     "wall_s",
 }
 
@@ -100,6 +102,66 @@ def test_step_rule_is_the_trainers():
         scenes.wheels_past_obstacle(scenes.FlatSpec(), w, RP)
 
 
+def test_training_milestones_by_hand():
+    """A robot placed by hand on the training track: its milestones and wheel places."""
+    spec = scenes.TrainingSpec()
+    far = scenes.training_block_far_x(spec, RP) + RP.wheel_radius  # a wheel is over beyond it
+    step = scenes.obstacle_x(spec.step_distance, RP)  # the step's near face at yaw 0
+    up = spec.height + RP.wheel_radius
+    names = scenes.milestone_names(spec)
+    assert names[0] == "start" and names[-1] == "all four wheels on the step"
+    placed = [  # (front axle x, rear axle x, front z, rear z) -> stage, wheel places
+        ((0.3, -0.3, 0.075, 0.075), 0, "before the block", "before the block"),
+        ((far + 0.01, far - 0.1, 0.075, 0.075), 1, "past the block", "at the block"),
+        ((step - 0.08, step - 0.66, 0.075, 0.075), 2, "at the step", "past the block"),
+        ((step + 0.05, step - 0.53, up + 0.01, 0.075), 4, "on the step", "past the block"),
+        ((step + 0.7, step + 0.05, up + 0.01, up + 0.01), 6, "on the step", "on the step"),
+    ]
+    zones = scenes.zone_names(spec)
+    for (xf, xr, zf, zr), stage, front, rear in placed:
+        w = _wheels(xf, xr)
+        w[:2, 2], w[2:, 2] = zf, zr
+        assert scenes.stage_index(spec, w, RP) == stage, (xf, xr)
+        assert scenes.stage_index(spec, jnp.asarray(w), RP, xp=jnp) == stage
+        where = [zones[z] for z in scenes.wheel_zones(spec, w, RP)]
+        assert where == [front, front, rear, rear], (xf, xr)
+        np.testing.assert_array_equal(
+            scenes.wheel_zones(spec, jnp.asarray(w), RP, xp=jnp), scenes.wheel_zones(spec, w, RP)
+        )
+    # one front wheel up: the right one, 0.05 m past the face, the left one still at its foot
+    w = _wheels(step - 0.08, step - 0.66)
+    w[1] = [step + 0.05, -RP.track / 2, up + 0.01]
+    assert names[scenes.stage_index(spec, w, RP)] == "a front wheel on the step"
+    # the yaw of a batch replaces the spec's: at 15° the right wheels meet the step later
+    w = _wheels(step + 0.02, step - 0.5, z=up + 0.01)
+    assert scenes.stage_index(spec, w, RP, yaw=0.0) == 4
+    assert scenes.stage_index(spec, w, RP, xp=jnp, yaw=jnp.float32(15.0)) == 3
+
+
+def test_milestones_of_the_other_scenes():
+    """Cylinder, beams and step: a front wheel, both, a rear, all four; flat ground: start."""
+    for spec in (scenes.CylinderSpec(angle=0.0), scenes.BeamsSpec(), scenes.StepSpec()):
+        names = scenes.milestone_names(spec)
+        assert len(names) == 5 and names[0] == "start"
+        for stage in range(5):  # wheels past the obstacle: none, FL, FL+FR, +RL, all
+            past = np.arange(4) < [0, 1, 2, 3, 4][stage]
+            w = _wheels(0.0, 0.0)
+            w[past] = [20.0, 0.0, 0.3]  # far beyond any obstacle (and above a step)
+            assert scenes.stage_index(spec, w, RP) == stage, (spec, stage)
+        zones = scenes.zone_names(spec)
+        assert [zones[z] for z in scenes.wheel_zones(spec, _wheels(0.3, -0.3), RP)] == [
+            zones[0]
+        ] * 4
+    flat = scenes.FlatSpec()
+    assert scenes.milestone_names(flat) == ("start",)
+    assert scenes.stage_index(flat, _wheels(5.0, 4.4), RP) == 0
+    assert scenes.stage_record(scenes.StepSpec(), 2) == {
+        "index": 2,
+        "name": "both front wheels on the step",
+        "of": 4,
+    }
+
+
 def test_paper_suite_has_five_obstacles_on_both_sides():
     cases = ev.paper_suite()
     assert {c.obstacle for c in cases} >= {
@@ -134,19 +196,28 @@ def test_rule_crosses_the_training_track_at_yaw_0(evaluator):
     assert r["distance_m"] > 3.0  # past the step's near face, 3.29 m from the start
     assert sum(r["actions"]) == round(r["time_s"] / 0.3)
     assert r["actions"][0] < sum(r["actions"])  # it used crossing actions
+    assert r["stage"] == {"index": 6, "name": "all four wheels on the step", "of": 6}
+    assert set(r["end"]["wheels"].values()) == {"on the step"}
+    assert r["end"]["x_m"] == pytest.approx(r["distance_m"])  # the robot starts at x = 0
 
 
-def test_action_1_alone_fails_the_training_track_and_the_cylinder():
-    """Always action 1 never gets all four wheels over (18 s on the track, where the README's
-    40 s run has no wheel up before 38 s; 12 s at the cylinder, reached after about 3 s)."""
+def test_action_1_alone_fails_the_training_track_and_the_cylinder(evaluator):
+    """Always action 1 never gets all four wheels over. On the track (25 s, where the
+    README's 40 s run has no wheel up before 38 s) it stalls with its front wheels against
+    the step, both rear wheels over the block; 12 s at the cylinder, reached after about 3 s."""
     track, cylinder = ev.Case.of("training", yaw=0.0), ev.Case.of("cylinder", angle=10.0)
     regular = ev.baseline("regular")
-    (r_track,) = ev.evaluate(regular, [track], evaluator=ev.Evaluator(_config(18.0)))
+    (r_track,) = ev.evaluate(regular, [track], evaluator=evaluator)
     (r_cyl,) = ev.evaluate(regular, [cylinder], evaluator=ev.Evaluator(_config(12.0)))
     for r in (r_track, r_cyl):
         assert not r["success"]
         assert r["actions"][1:] == [0] * 6
     assert r_track["distance_m"] < 3.3  # never past the step's near face
+    assert r_track["stage"] == {"index": 2, "name": "rear wheels over the block", "of": 6}
+    wheels = r_track["end"]["wheels"]
+    assert (wheels["fl"], wheels["fr"]) == ("at the step", "at the step"), wheels
+    assert (wheels["rl"], wheels["rr"]) == ("past the block", "past the block"), wheels
+    assert r_cyl["stage"]["index"] < r_cyl["stage"]["of"]
     cylinder_axis = RP.wheelbase / 2 + 1.0 + 0.075
     assert r_cyl["distance_m"] < cylinder_axis + 0.075 + RP.wheel_radius  # rear axle not over
 

@@ -11,9 +11,10 @@ import mujoco
 import numpy as np
 import pytest
 
+from wheelleg_mjx import paramdoc
 from wheelleg_mjx._mjx import mjx
-from wheelleg_mjx.model import LEG_NAMES, TrainingSpec, batch_step_yaw, load_scene, scenes
-from wheelleg_mjx.params import RobotParams, parameter_table_markdown
+from wheelleg_mjx.model import LEG_NAMES, TrainingSpec, batch_step_yaw, load_scene
+from wheelleg_mjx.params import RobotParams
 
 P = RobotParams()
 SCENES = {
@@ -206,6 +207,20 @@ def test_mirror_swaps_sides():
 
 def test_parameter_docs_are_generated_from_the_table():
     path = pathlib.Path(__file__).parents[1] / "docs" / "parameters.md"
-    assert path.read_text() == parameter_table_markdown(scenes.DOCUMENTED_CLASSES), (
-        "docs/parameters.md is stale: python -m wheelleg_mjx.params > docs/parameters.md"
+    assert path.read_text() == paramdoc.parameter_table_markdown(), (
+        f"docs/parameters.md is stale: {paramdoc.COMMAND}"
     )
+
+
+def test_params_imports_nothing_of_the_package():
+    """params.py is the leaf every module reads its numbers from: it imports no package module."""
+    import ast
+
+    source = pathlib.Path(paramdoc.__file__).with_name("params.py").read_text()
+    imported = [
+        node.module if isinstance(node, ast.ImportFrom) else alias.name
+        for node in ast.walk(ast.parse(source))
+        if isinstance(node, (ast.Import, ast.ImportFrom))
+        for alias in node.names
+    ]
+    assert not [m for m in imported if m and m.startswith("wheelleg_mjx")], imported

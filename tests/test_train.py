@@ -362,6 +362,7 @@ def test_serial_cli_runs_trials(tmp_path):
     assert lines[-1].startswith("2 trials in ") and "timeout" in lines[-1]
     rows = [json.loads(x) for x in (out / "trials.jsonl").read_text().splitlines()]
     assert [row["trial"] for row in rows] == [1, 2]
+    assert all(row["stage"] == {"index": 0, "name": "start", "of": 6} for row in rows)  # 0.6 s
     assert all(
         row["outcome"] == "timeout" and f"x = {row['x']:.2f} m" in line
         for row, line in zip(rows, lines, strict=False)

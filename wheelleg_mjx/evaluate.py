@@ -40,7 +40,8 @@ from wheelleg_mjx.cli import (
     apply_overrides,
     max_trial_time_error,
 )
-from wheelleg_mjx.model import scenes
+from wheelleg_mjx.model import LEG_NAMES, scenes
+from wheelleg_mjx.params import RobotParams
 from wheelleg_mjx.policy import POLICY_FILENAME, Policy, load_policy
 from wheelleg_mjx.serial import SerialRobot, StepInfo
 
@@ -248,6 +249,25 @@ def run_policy(run: pathlib.Path) -> Policy:
 # ----------------------------------------------------------------------------- one trial
 
 
+def stage_fields(
+    spec: Any, stage: int, wheel_pos: Any, qpos: Any, p: RobotParams
+) -> dict[str, Any]:
+    """A case's ``stage`` (:func:`wheelleg_mjx.model.scenes.stage_record`: the furthest
+    crossing milestone reached at any decision) and ``end``: the chassis position ``x_m``,
+    ``y_m`` (m) and each wheel's place (:func:`wheelleg_mjx.model.scenes.wheel_zones`) when
+    the trial ended. ``wheel_pos`` ``[4, 3]`` and ``qpos`` at the end."""
+    zones = scenes.zone_names(spec)
+    where = scenes.wheel_zones(spec, np.asarray(wheel_pos, np.float64), p)
+    return {
+        "stage": scenes.stage_record(spec, stage),
+        "end": {
+            "x_m": float(qpos[0]),
+            "y_m": float(qpos[1]),
+            "wheels": {leg: zones[int(z)] for leg, z in zip(LEG_NAMES, where, strict=True)},
+        },
+    }
+
+
 class _Arrays(NamedTuple):
     """The fields of a C MjData that :func:`wheelleg_mjx.env.trial_outcome` reads."""
 
@@ -292,11 +312,12 @@ class Evaluator:
         """
         env, robot, outcome_of = self.robot(case)
         cfg, lp = self.config, self.config.learner
+        spec, wheels = case.spec(cfg.track), np.array(env.ix.wheel_body)
         robot.reset()
         x0 = float(robot.d.qpos[0])
         counts = np.zeros(N_ACTIONS, int)
         rewards: list[float] = []
-        info, t, outcome = None, 0.0, E.RUNNING
+        info, t, outcome, stage = None, 0.0, E.RUNNING, 0
         start = time.perf_counter()
         for _ in range(cfg.decisions_per_trial):
             action = int(controller(info, robot))
@@ -307,6 +328,7 @@ class Evaluator:
             rewards.append(info.reward)
             t += lp.decision_period
             d = robot.d
+            stage = max(stage, int(scenes.stage_index(spec, d.xpos[wheels], cfg.robot)))
             state = E.EnvState(
                 data=_Arrays(d.qpos, d.qvel, d.act, d.xpos),
                 carry=None,
@@ -330,6 +352,7 @@ class Evaluator:
             "time_s": round(t, 6),
             "mean_reward": float(np.mean(rewards)),
             "actions": counts.tolist(),
+            **stage_fields(spec, stage, robot.d.xpos[wheels], robot.d.qpos, cfg.robot),
             "wall_s": time.perf_counter() - start,
         }
 
@@ -347,7 +370,9 @@ def evaluate(
     the obstacle in time, within the corridor, upright), ``outcome`` (success, lateral,
     tipped, timeout, blowup), ``distance_m`` (chassis x gained), ``time_s`` (simulated time
     until the trial ended), ``mean_reward`` (eq. (4), m²/s², over all its decisions),
-    ``actions`` ``[7]`` (decisions per physical action, paper's actions 1..7), ``wall_s``.
+    ``actions`` ``[7]`` (decisions per physical action, paper's actions 1..7), ``stage``
+    and ``end`` (:func:`stage_fields`: the furthest crossing milestone reached, and where the
+    chassis and each wheel were when the trial ended), ``wall_s``.
     """
     evaluator = evaluator or Evaluator(config)
     results = []
@@ -369,6 +394,9 @@ class _Tally(NamedTuple):
     reward: jax.Array  # [B] sum of the decisions' eq. (4) rewards
     decisions: jax.Array  # [B] decisions taken
     x: jax.Array  # [B] chassis x after the last decision (m)
+    y: jax.Array  # [B] chassis y after the last decision (m)
+    wheels: jax.Array  # [B, 4, 3] wheel centres after the last decision (m)
+    stage: jax.Array  # [B] int32: the furthest crossing milestone reached (scenes.stage_index)
     ended_at: jax.Array  # [B] trial time at the end (s)
 
 
@@ -396,7 +424,15 @@ def _mjx_trials(config: E.EnvConfig, key_spec: Any):
     else:
         env = E.make_env(config, scene=key_spec)
     lp, n = config.learner, config.decisions_per_trial
-    pivot = env.ix.pivot_q
+    pivot, wheel_body = env.ix.pivot_q, np.array(env.ix.wheel_body)
+    training = isinstance(key_spec, scenes.TrainingSpec)
+
+    def stage_now(wheels, yaw):
+        """[] the milestone of one robot now; a training track's step at the robot's yaw."""
+        return scenes.stage_index(
+            key_spec, wheels, config.robot, xp=jnp, yaw=yaw if training else None
+        ).astype(jnp.int32)
+
     regular_id, random_id, rule_id, _ = range(len(KINDS))
 
     def act(k, kinds, keys, states, rear, weights, grid):
@@ -430,6 +466,9 @@ def _mjx_trials(config: E.EnvConfig, key_spec: Any):
             reward=jnp.zeros(b, jnp.float32),
             decisions=jnp.zeros(b, jnp.int32),
             x=states.data.qpos[:, 0],
+            y=states.data.qpos[:, 1],
+            wheels=states.data.xpos[:, wheel_body],
+            stage=jnp.zeros(b, jnp.int32),
             ended_at=jnp.full(b, lp.max_trial_time, jnp.float32),
         )
 
@@ -439,11 +478,16 @@ def _mjx_trials(config: E.EnvConfig, key_spec: Any):
             active = states.outcome == E.RUNNING
             new, dec = jax.vmap(E.decide, in_axes=(None, 0, 0))(env, states, a)
             ended = active & (new.outcome != E.RUNNING)
+            wheels = new.data.xpos[:, wheel_body]
+            stage = jnp.maximum(tally.stage, jax.vmap(stage_now)(wheels, yaws))
             tally = _Tally(
                 counts=tally.counts + (active[:, None] & (a[:, None] == jnp.arange(N_ACTIONS))),
                 reward=tally.reward + jnp.where(active, dec.reward, 0.0),
                 decisions=tally.decisions + active,
                 x=jnp.where(active, new.data.qpos[:, 0], tally.x),
+                y=jnp.where(active, new.data.qpos[:, 1], tally.y),
+                wheels=jnp.where(active[:, None, None], wheels, tally.wheels),
+                stage=jnp.where(active, stage, tally.stage),
                 ended_at=jnp.where(ended, new.time, tally.ended_at),
             )
             return (new, rear, tally), None
@@ -511,6 +555,13 @@ def evaluate_mjx(
                 "time_s": round(float(tally.ended_at[j]), 6),
                 "mean_reward": float(tally.reward[j]) / max(int(tally.decisions[j]), 1),
                 "actions": [int(c) for c in tally.counts[j]],
+                **stage_fields(
+                    case.spec(config.track),
+                    int(tally.stage[j]),
+                    tally.wheels[j],
+                    (tally.x[j], tally.y[j]),
+                    config.robot,
+                ),
                 "wall_s": wall / len(idx),
             }
         if log is not None:
@@ -520,12 +571,13 @@ def evaluate_mjx(
 
 def table(results: Sequence[dict[str, Any]], policy: str) -> str:
     """The results as a fixed-width text table, one row per case, and the success count."""
-    head = ("case", "success", "outcome", "distance", "time", "reward", "actions 1..7")
+    head = ("case", "success", "outcome", "stage", "distance", "time", "reward", "actions 1..7")
     rows = [
         (
             r["case"],
             "yes" if r["success"] else "no",
             r["outcome"],
+            f"{r['stage']['index']}/{r['stage']['of']} {r['stage']['name']}",
             f"{r['distance_m']:.2f} m",
             f"{r['time_s']:.1f} s",
             f"{r['mean_reward']:.4f}",
@@ -535,7 +587,7 @@ def table(results: Sequence[dict[str, Any]], policy: str) -> str:
     ]
     widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
     fmt = lambda row: "  ".join(  # noqa: E731
-        f"{x:<{w}}" if i in (0, 2, 6) else f"{x:>{w}}"
+        f"{x:<{w}}" if i in (0, 2, 3, 7) else f"{x:>{w}}"
         for i, (x, w) in enumerate(zip(row, widths, strict=True))
     )
     wins = sum(r["success"] for r in results)

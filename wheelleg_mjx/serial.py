@@ -259,7 +259,8 @@ class SerialTrainer:
         m.geom_quat[self.env.step_geom] = quat
 
     def trial(self, temperature: float, yaw: float | None = None) -> dict[str, Any]:
-        """Run one trial (learning as it goes); returns its outcome and reward."""
+        """Run one trial (learning as it goes); returns its outcome, reward and stage (the
+        furthest crossing milestone reached, :func:`wheelleg_mjx.model.scenes.stage_record`)."""
         cfg, r = self.env.config, self.robot
         self.key, k_yaw, k_act = jax.random.split(self.key, 3)
         if yaw is None:
@@ -275,7 +276,7 @@ class SerialTrainer:
             learning=jnp.zeros((), bool),
             outcome=jnp.int32(E.RUNNING),
         )
-        rewards, actions = [], []
+        rewards, actions, stage = [], [], 0
         prev_a, hold = np.asarray([-1], np.int32), np.asarray([0], np.int32)
         t = np.float32(temperature)
         learner = nrbf.LearnerState(self.weights, self.opt_state, np.int32(self.trials_done))
@@ -301,6 +302,8 @@ class SerialTrainer:
             if bool(valid):
                 rewards.append(info.reward)
                 actions.append(action)
+            wheels = r.d.xpos[r._wheels]
+            stage = max(stage, int(scenes.stage_index(cfg.track, wheels, cfg.robot, yaw=yaw)))
             if int(state.outcome) != E.RUNNING:
                 break
         self.weights, self.opt_state = learner.weights, learner.opt_state
@@ -310,6 +313,7 @@ class SerialTrainer:
             "outcome": E.OUTCOME_NAMES[outcome if outcome else E.TIMEOUT],
             "mean_reward": float(np.mean(rewards)) if rewards else 0.0,
             "yaw": yaw,
+            "stage": scenes.stage_record(cfg.track, stage),
             "actions": actions,
         }
 

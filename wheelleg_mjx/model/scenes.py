@@ -22,7 +22,7 @@ import mujoco
 import numpy as np
 
 from wheelleg_mjx.model import robot
-from wheelleg_mjx.params import PARAMETER_CLASSES, RobotParams, param
+from wheelleg_mjx.params import RobotParams, param
 
 MAX_HEIGHT = 0.3  # m, twice the wheel diameter: taller is absurd for this robot
 MAX_DISTANCE = 20.0  # m
@@ -174,9 +174,8 @@ SPECS: dict[str, type] = {
     "beams": BeamsSpec,
     "step": StepSpec,
 }
+# The specs' fields are documented in docs/parameters.md (wheelleg_mjx.paramdoc writes it).
 SPEC_CLASSES: tuple[type, ...] = tuple(SPECS.values())
-# Every class of docs/parameters.md (python -m wheelleg_mjx.params writes it).
-DOCUMENTED_CLASSES: tuple[type, ...] = PARAMETER_CLASSES + SPEC_CLASSES
 
 
 def _quat_z(yaw_rad: float) -> tuple[float, float, float, float]:
@@ -434,10 +433,11 @@ def batch_step_yaw(
 
 
 @functools.lru_cache(maxsize=32)
-def _heap_far_x(spec: BeamsSpec, p: RobotParams) -> float:
-    """x (m) of the beam heap's furthest corner, read from the compiled scene's beam geoms."""
+def _heap_x_range(spec: BeamsSpec, p: RobotParams) -> tuple[float, float]:
+    """x (m) of the beam heap's nearest and furthest corners, read from the compiled scene's
+    beam geoms."""
     m = mujoco.MjModel.from_xml_string(scene_xml(spec, p))
-    far = -math.inf
+    near, far = math.inf, -math.inf
     for i in range(m.ngeom):
         if not m.geom(i).name.startswith("beam"):
             continue
@@ -445,8 +445,8 @@ def _heap_far_x(spec: BeamsSpec, p: RobotParams) -> float:
         mujoco.mju_quat2Mat(rot, m.geom_quat[i])
         corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T
         world = m.geom_pos[i] + (corners * m.geom_size[i]) @ rot.reshape(3, 3).T
-        far = max(far, float(world[:, 0].max()))
-    return far
+        near, far = min(near, float(world[:, 0].min())), max(far, float(world[:, 0].max()))
+    return near, far
 
 
 def wheels_past_obstacle(spec: Any, wheel_pos: Any, p: RobotParams, xp=np) -> Any:
@@ -464,19 +464,143 @@ def wheels_past_obstacle(spec: Any, wheel_pos: Any, p: RobotParams, xp=np) -> An
     corridor or tipping over: :func:`wheelleg_mjx.env.trial_outcome` applies those rules.
     ``flat`` has no obstacle (ValueError).
     """
-    if isinstance(spec, TrainingSpec):
-        return training_wheels_on_step(spec, spec.yaw, wheel_pos, p, xp=xp)
-    if isinstance(spec, StepSpec):
-        yaw = -spec.yaw if spec.mirror else spec.yaw
-        return wheels_on_step(wheel_pos, yaw, spec.height, spec.distance, p, xp=xp)
+    if isinstance(spec, FlatSpec):
+        raise ValueError("flat ground has no obstacle to cross")
+    return _past_and_ahead(spec, wheel_pos, p, xp, getattr(spec, "yaw", None))[0]
+
+
+# ----------------------------------------------------------------------------- how far a trial got
+
+AT_OBSTACLE = 0.02  # m: a wheel centre this much further from a face than a wheel radius is at it
+
+# The crossing milestones of each scene kind, in the order a crossing reaches them. Index 0
+# ("start") always holds; the last is the crossing itself (every wheel beyond the obstacle).
+_CROSSING = ("a front wheel {}", "both front wheels {}", "a rear wheel {}", "all four wheels {}")
+MILESTONES: dict[type, tuple[str, ...]] = {
+    FlatSpec: ("start",),
+    TrainingSpec: (
+        "start",
+        "front wheels over the block",
+        "rear wheels over the block",
+        *(m.format("on the step") for m in _CROSSING),
+    ),
+    StepSpec: ("start", *(m.format("on the step") for m in _CROSSING)),
+    CylinderSpec: ("start", *(m.format("over the cylinder") for m in _CROSSING)),
+    BeamsSpec: ("start", *(m.format("over the heap") for m in _CROSSING)),
+}
+# Where a wheel can be, nearest the start first (:func:`wheel_zones`).
+ZONES: dict[type, tuple[str, ...]] = {
+    FlatSpec: ("on flat ground",),
+    TrainingSpec: (
+        "before the block",
+        "at the block",
+        "past the block",
+        "at the step",
+        "on the step",
+    ),
+    StepSpec: ("before the step", "at the step", "on the step"),
+    CylinderSpec: ("before the cylinder", "at the cylinder", "over the cylinder"),
+    BeamsSpec: ("before the heap", "at the heap", "over the heap"),
+}
+
+
+def _kind(spec: Any, table: dict[type, tuple[str, ...]]) -> tuple[str, ...]:
+    if type(spec) not in table:
+        raise TypeError(f"not a scene spec: {spec!r}")
+    return table[type(spec)]
+
+
+def milestone_names(spec: Any) -> tuple[str, ...]:
+    """The crossing milestones of ``spec``'s scene kind, ``"start"`` first, the crossing last."""
+    return _kind(spec, MILESTONES)
+
+
+def zone_names(spec: Any) -> tuple[str, ...]:
+    """The places a wheel can be on ``spec``'s scene, nearest the start first."""
+    return _kind(spec, ZONES)
+
+
+def _past_and_ahead(spec: Any, wheel_pos: Any, p: RobotParams, xp, yaw: Any) -> tuple[Any, Any]:
+    """``[4]`` bool each: beyond the obstacle (:func:`wheels_past_obstacle`), and at it or
+    beyond (within :data:`AT_OBSTACLE` of touching its near side)."""
+    reach = p.wheel_radius + AT_OBSTACLE
+    if isinstance(spec, (TrainingSpec, StepSpec)):
+        if isinstance(spec, TrainingSpec):
+            signed = -yaw if spec.mirror else yaw
+            distance = spec.step_distance
+        else:
+            signed, distance = (-spec.yaw if spec.mirror else spec.yaw), spec.distance
+        past = wheels_on_step(wheel_pos, signed, spec.height, distance, p, xp=xp)
+        face = step_face_distance(wheel_pos, signed, distance, p, xp=xp)
+        return past, past | (face > -reach)
     if isinstance(spec, CylinderSpec):
         r = spec.height / 2
         a = math.radians(-spec.angle if spec.mirror else spec.angle)
-        x0 = obstacle_x(spec.distance, p) + r  # the axis crosses the centreline here
+        x0 = obstacle_x(spec.distance, p) + r
         beyond = (wheel_pos[:, 0] - x0) * math.cos(a) + wheel_pos[:, 1] * math.sin(a)
-        return beyond > r + p.wheel_radius
+        return beyond > r + p.wheel_radius, beyond > -(r + reach)
     if isinstance(spec, BeamsSpec):
-        return wheel_pos[:, 0] > _heap_far_x(spec, p) + p.wheel_radius
+        x, (near, far) = wheel_pos[:, 0], _heap_x_range(spec, p)
+        return x > far + p.wheel_radius, x > near - reach
+    raise TypeError(f"not a scene spec with an obstacle: {spec!r}")
+
+
+def milestones_held(spec: Any, wheel_pos: Any, p: RobotParams, xp=np, yaw: Any = None) -> Any:
+    """``[K]`` bool: which of :func:`milestone_names` hold for the wheel centres ``[4, 3]`` (m).
+
+    Legs in :data:`wheelleg_mjx.model.LEG_NAMES` order (front left, front right, rear left,
+    rear right). A wheel is over the training block once its centre is a wheel radius beyond
+    the block's far face (whichever side it is on), on a step or over another obstacle as
+    :func:`wheels_past_obstacle` says; the last milestone is that rule for all four wheels.
+    ``yaw`` (degrees, may be traced) replaces a training track's ``spec.yaw``, for batches
+    of trials with one step yaw each. Pure: ``xp`` is numpy or jax.numpy.
+    """
+    true = xp.asarray(True)
     if isinstance(spec, FlatSpec):
-        raise ValueError("flat ground has no obstacle to cross")
-    raise TypeError(f"not a scene spec: {spec!r}")
+        return xp.stack([true])
+    yaw = spec.yaw if yaw is None and isinstance(spec, TrainingSpec) else yaw
+    past, _ = _past_and_ahead(spec, wheel_pos, p, xp, yaw)
+    front, rear = past[:2], past[2:]
+    held = [true, xp.any(front), xp.all(front), xp.any(rear), xp.all(past)]
+    if isinstance(spec, TrainingSpec):
+        clear = wheel_pos[:, 0] > training_block_far_x(spec, p) + p.wheel_radius
+        held[1:1] = [xp.all(clear[:2]), xp.all(clear[2:])]
+    return xp.stack(held)
+
+
+def stage_index(spec: Any, wheel_pos: Any, p: RobotParams, xp=np, yaw: Any = None) -> Any:
+    """``[]`` int: the furthest of :func:`milestone_names` that holds now (0: none but the start).
+
+    A trial's *stage* is the largest value this takes over its decisions.
+    Arguments as :func:`milestones_held`.
+    """
+    held = milestones_held(spec, wheel_pos, p, xp=xp, yaw=yaw)
+    return xp.max(xp.where(held, xp.arange(held.shape[0]), 0))
+
+
+def wheel_zones(spec: Any, wheel_pos: Any, p: RobotParams, xp=np, yaw: Any = None) -> Any:
+    """``[4]`` int: where each wheel centre is, an index into :func:`zone_names`.
+
+    *At* an obstacle is within :data:`AT_OBSTACLE` of touching its near side (a wheel stalled
+    against a step's face, say) without being beyond it; on the training track, at the block
+    is between a wheel radius before its near face and a wheel radius past its far face, in x,
+    on either side. Arguments as :func:`milestones_held`.
+    """
+    zero = xp.zeros(wheel_pos.shape[0], dtype=xp.int32)
+    if isinstance(spec, FlatSpec):
+        return zero
+    yaw = spec.yaw if yaw is None and isinstance(spec, TrainingSpec) else yaw
+    past, ahead = _past_and_ahead(spec, wheel_pos, p, xp, yaw)
+    if isinstance(spec, TrainingSpec):
+        x, r = wheel_pos[:, 0], p.wheel_radius
+        zone = xp.where(x > obstacle_x(spec.block_distance, p) - r - AT_OBSTACLE, 1, zero)
+        zone = xp.where(x > training_block_far_x(spec, p) + r, 2, zone)
+        return xp.where(past, 4, xp.where(ahead, 3, zone))
+    return xp.where(past, 2, xp.where(ahead, 1, zero))
+
+
+def stage_record(spec: Any, index: int) -> dict[str, Any]:
+    """A trial's stage as JSON: ``index`` into :func:`milestone_names`, its ``name``, and
+    ``of``, the index of the last milestone (the crossing)."""
+    names = milestone_names(spec)
+    return {"index": int(index), "name": names[int(index)], "of": len(names) - 1}
