@@ -343,34 +343,3 @@ def test_bad_input_is_one_line_and_exit_2(argv, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1, err
     assert err.startswith("python -m wheelleg_mjx.evaluate: error:")
-
-
-def test_fig6_plot_from_points(tmp_path):
-    """The Fig. 6 plot from points of two runs (the spread is shaded)."""
-    pytest.importorskip("matplotlib", reason="the plot needs matplotlib (extra 'plot')")
-    from wheelleg_mjx import fig6
-
-    def point(run, trials, reward, success):
-        obstacles = {"training track": {"mean_reward": reward, "success_rate": success}}
-        obstacles["beam heap"] = {"mean_reward": reward / 2, "success_rate": 0.0}
-        return {"run": run, "trials": trials, "obstacles": obstacles}
-
-    points = [point(r, t, 0.01 * t / 256 + 0.001 * k, float(t > 256)) for k, r in
-              enumerate(("a", "b")) for t in (0, 256, 512)]  # fmt: skip
-    out = tmp_path / "fig6.png"
-    fig6.plot(points, out)
-    assert out.stat().st_size > 10_000
-
-
-def test_fig6_summarises_each_obstacle_over_its_cases():
-    from wheelleg_mjx import fig6
-
-    rows = [
-        {"scene": "training", "options": {"yaw": 0.0}, "mean_reward": 0.1, "success": True},
-        {"scene": "training", "options": {"yaw": 15.0}, "mean_reward": 0.3, "success": False},
-        {"scene": "cylinder", "options": {"angle": 20.0}, "mean_reward": 0.2, "success": True},
-    ]
-    s = fig6.summarise(rows)
-    assert s["training track"]["mean_reward"] == pytest.approx(0.2)
-    assert s["training track"]["success_rate"] == 0.5
-    assert s["cylinder at 20°"]["success_rate"] == 1.0

@@ -125,7 +125,8 @@ def _trials(folder: pathlib.Path | None) -> list[dict[str, Any]]:
     try:
         rows = [json.loads(line) for line in file.read_text().splitlines() if line.strip()]
         for row in rows:
-            row["outcome"], row.get("stage", {}).get("index", 0)
+            if "outcome" not in row or not isinstance(row.get("stage", {}), dict):
+                raise ValueError("a line without an outcome, or with a stage that is no object")
     except (ValueError, KeyError, TypeError, AttributeError) as e:
         raise ReportError(f"{file}: unreadable ({type(e).__name__}: {e})") from None
     return rows
