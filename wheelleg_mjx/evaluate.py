@@ -5,6 +5,9 @@ on the training track at any step yaw, on a cylinder lying at 10°, 20° and 30�
 of three beams. A *case* is one trial of one policy on one scene; it succeeds when every wheel
 is beyond the obstacle (:func:`wheelleg_mjx.model.scenes.wheels_past_obstacle`) within the time
 limit, without leaving the 0.5 m corridor or tipping over (:func:`wheelleg_mjx.env.trial_outcome`).
+A failed case says how far it got: its stage, the furthest of the scene's crossing milestones
+(:func:`wheelleg_mjx.model.scenes.stage_index`) reached at any decision, and where the chassis and
+each wheel were when it ended.
 
     python -m wheelleg_mjx.evaluate --policy rule --scene training --yaw 0
     python -m wheelleg_mjx.evaluate --run runs/a --suite paper --json
