@@ -476,3 +476,14 @@ PARAMETER_CLASSES: tuple[type, ...] = (RobotParams, ControlParams, LearnerParams
 def deg(x: float) -> float:
     """Degrees to radians (scene specs take degrees, as the paper quotes them)."""
     return x * math.pi / 180.0
+
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.stderr.write(
+        "python -m wheelleg_mjx.params: error: the parameter table is written by "
+        "python -m wheelleg_mjx.paramdoc > docs/parameters.md\n"
+    )
+    sys.exit(2)
