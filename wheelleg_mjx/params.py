@@ -478,7 +478,6 @@ def deg(x: float) -> float:
     return x * math.pi / 180.0
 
 
-
 if __name__ == "__main__":
     import sys
 
