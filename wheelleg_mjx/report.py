@@ -30,7 +30,7 @@ the repository's root, the folder of ``pyproject.toml`` above the file)::
     <!-- /report -->
 
 ``--check`` says which tables differ from a fresh report (exit code 1); ``--update`` rewrites
-them. Bad input (a missing folder, a damaged file) is one line on stderr and exit code 2.
+them; files without a block are passed over, but one of the files must have one. Bad input (a missing folder, a damaged file) is one line on stderr and exit code 2.
 """
 
 from __future__ import annotations
@@ -425,10 +425,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.check or args.update:
             if args.dirs:
                 raise ReportError("--check and --update take Markdown files, no DIR")
-            stale = 0
-            for file in args.check or args.update:
-                if not blocks(file):
-                    raise ReportError(f"{file}: no <!-- report: DIR --> block in it")
+            stale, files = 0, args.check or args.update
+            if not any(blocks(file) for file in files):
+                raise ReportError(f"no <!-- report: DIR --> block in {', '.join(files)}")
+            for file in files:
                 if args.update:
                     text = _read(file)
                     new = render_blocks(text, repository_root(file))
