@@ -30,7 +30,8 @@ the repository's root, the folder of ``pyproject.toml`` above the file)::
     <!-- /report -->
 
 ``--check`` says which tables differ from a fresh report (exit code 1); ``--update`` rewrites
-them; files without a block are passed over, but one of the files must have one. Bad input (a missing folder, a damaged file) is one line on stderr and exit code 2.
+them; files without a block are passed over, but one of the files must have one. Bad input
+(a missing folder, a damaged file) is one line on stderr and exit code 2.
 """
 
 from __future__ import annotations
