@@ -26,6 +26,7 @@ import numpy as np
 from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
 
+BACKENDS = ("mjx", "serial")  # TrainConfig.backend
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
@@ -38,8 +39,13 @@ class TrainConfig:
     rounds_per_call: int = 1
     eval_every: int = 0  # rounds between greedy evaluations; 0: only at the end
     checkpoint_every: int = 1  # rounds between checkpoints
+    # The trainer that runs it: "mjx" (num_envs robots per round, this module) or "serial"
+    # (one robot in C MuJoCo, wheelleg_mjx.serial: num_envs 1, a round is one trial).
+    backend: str = "mjx"
 
     def __post_init__(self):
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         for name in ("num_envs", "trials", "rounds_per_call", "checkpoint_every"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")

@@ -105,11 +105,12 @@ class DecisionPrinter:
 # ----------------------------------------------------------------------------- checkpoints
 
 
-def checkpointer(out: pathlib.Path):
-    """The orbax manager of ``out``'s checkpoint folder (the last two kept)."""
+def checkpointer(out: pathlib.Path, max_to_keep: int | None = 2):
+    """The orbax manager of ``out``'s checkpoint folder (the last ``max_to_keep`` kept; None:
+    all)."""
     import orbax.checkpoint as ocp
 
-    options = ocp.CheckpointManagerOptions(max_to_keep=2, create=True)
+    options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
     return ocp.CheckpointManager((pathlib.Path(out) / CHECKPOINT_DIR).resolve(), options=options)
 
 

@@ -11,13 +11,16 @@ controller and the serial baseline of ``benchmarks/throughput.py`` all run throu
 
 from __future__ import annotations
 
+import argparse
 import collections
 import contextlib
+import dataclasses
 import functools
 import json
 import pathlib
 import sys
 import time
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -25,7 +28,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from wheelleg_mjx import _mj_step_ffi, configure_jax, nrbf
+from wheelleg_mjx import _mj_step_ffi, configure_jax, nrbf, runner
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
 from wheelleg_mjx.cli import (
@@ -37,7 +40,8 @@ from wheelleg_mjx.cli import (
 )
 from wheelleg_mjx.model import LEG_NAMES, scenes
 from wheelleg_mjx.params import LearnerParams
-from wheelleg_mjx.policy import save_policy
+from wheelleg_mjx.policy import POLICY_FILENAME, save_policy
+from wheelleg_mjx.rollout import RoundMetrics, TrainConfig, TrainState
 
 
 class StepInfo(NamedTuple):
@@ -229,13 +233,52 @@ def _learner_steps(cfg: E.EnvConfig) -> tuple[Any, Any]:
     return jax.jit(choose), jax.jit(learn)
 
 
+class TrialStats(NamedTuple):
+    """What one trial of :meth:`SerialTrainer.trial` adds to its block's metrics (NumPy)."""
+
+    outcome: int  # env.OUTCOME_NAMES index, never RUNNING (a time-out is TIMEOUT)
+    reward_sum: float  # sum of eq. (4) over the valid (learning) decisions
+    updates: int  # valid decisions
+    action_counts: np.ndarray  # [7] physical actions of the valid decisions
+    free_action_counts: np.ndarray  # [7] the same, where no wheel touched an obstacle
+    switches: int  # valid decisions whose action differs from the previous decision's
+    best_x: float  # furthest chassis x reached (m)
+    decisions: int  # decisions run
+
+
+def obstacle_pairs(m: mujoco.MjModel) -> tuple[tuple[int, int], ...]:
+    """(robot geom, obstacle geom) pairs that can touch: the contacts that
+    :func:`wheelleg_mjx.env.touching_obstacle` looks at in MJX."""
+    obstacles = scenes.obstacle_geoms(m)
+    pairs = []
+    for g in range(m.ngeom):
+        if m.geom_bodyid[g] == 0:
+            continue
+        for o in obstacles:
+            if (m.geom_contype[g] & m.geom_conaffinity[o]) or (
+                m.geom_contype[o] & m.geom_conaffinity[g]
+            ):
+                pairs.append((g, o))
+    return tuple(pairs)
+
+
+def touching_obstacle(m: mujoco.MjModel, d: mujoco.MjData, pairs: Any) -> bool:
+    """A wheel touches an obstacle: one of ``pairs`` (:func:`obstacle_pairs`) is closer than
+    :data:`wheelleg_mjx.env.OBSTACLE_CONTACT_DISTANCE` (C MuJoCo's signed geom distance, as
+    MJX's contact distance; both at the kinematics of the last step's start)."""
+    dmax = E.OBSTACLE_CONTACT_DISTANCE
+    return any(mujoco.mj_geomDistance(m, d, g, o, dmax, None) < dmax for g, o in pairs)
+
+
 class SerialTrainer:
     """The paper's setting: one robot, one trial after another, C MuJoCo on one core.
 
     Same model, controller (:func:`wheelleg_mjx.env.control_step`), trial rules
     (:func:`wheelleg_mjx.env.trial_outcome`) and learner (:func:`wheelleg_mjx.nrbf.select_actions`,
     :func:`wheelleg_mjx.nrbf.q_learning_step`) as the MJX trainer with one environment; only the
-    physics engine and the Python loop around it differ.
+    physics engine and the Python loop around it differ. Its state (:attr:`state`) is a
+    :class:`wheelleg_mjx.rollout.TrainState` whose round counts trials; :func:`train` runs it
+    into a run folder.
     """
 
     def __init__(self, config: E.EnvConfig | None = None, seed: int = 0):
@@ -250,7 +293,20 @@ class SerialTrainer:
         self.trials_done = 0
         self.key = jax.random.PRNGKey(seed)
         self.physics_steps = 0
+        self.last: TrialStats | None = None  # the latest trial's stats
+        self._pairs = obstacle_pairs(self.env.mj_model)
         self._choose, self._learn = _learner_steps(cfg)
+
+    @property
+    def state(self) -> TrainState:
+        """The learner's state as the MJX trainer's checkpoints hold it (round: trials)."""
+        n = jnp.int32(self.trials_done)
+        return TrainState(self.weights, self.opt_state, n, self.key, n)
+
+    def load_state(self, ts: TrainState) -> None:
+        """Continue from ``ts`` (:attr:`state`, e.g. a restored checkpoint)."""
+        self.weights, self.opt_state, self.key = ts.weights, ts.opt_state, ts.key
+        self.trials_done = int(ts.trials_done)
 
     def _set_yaw(self, yaw: float) -> None:
         m = self.robot.m
@@ -258,11 +314,21 @@ class SerialTrainer:
         m.geom_pos[self.env.step_geom] = pos
         m.geom_quat[self.env.step_geom] = quat
 
-    def trial(self, temperature: float, yaw: float | None = None) -> dict[str, Any]:
+    def trial(
+        self, temperature: float, yaw: float | None = None, learn: bool = True
+    ) -> dict[str, Any]:
         """Run one trial (learning as it goes); returns its outcome, reward and stage (the
-        furthest crossing milestone reached, :func:`wheelleg_mjx.model.scenes.stage_record`)."""
+        furthest crossing milestone reached, :func:`wheelleg_mjx.model.scenes.stage_record`).
+
+        With ``learn`` False (a greedy evaluation at ``temperature`` 0 and a given ``yaw``) the
+        weights, the trial count and the PRNG key stay as they are. :attr:`last` holds the
+        trial's :class:`TrialStats`.
+        """
         cfg, r = self.env.config, self.robot
-        self.key, k_yaw, k_act = jax.random.split(self.key, 3)
+        if learn:
+            self.key, k_yaw, k_act = jax.random.split(self.key, 3)
+        else:
+            k_yaw, k_act = jax.random.split(self.key)
         if yaw is None:
             yaw = float(jax.random.uniform(k_yaw, (), minval=0.0, maxval=cfg.yaw_max))
         self._set_yaw(yaw)
@@ -277,6 +343,8 @@ class SerialTrainer:
             outcome=jnp.int32(E.RUNNING),
         )
         rewards, actions, stage = [], [], 0
+        counts, free_counts = np.zeros(nrbf.N_ACTIONS, int), np.zeros(nrbf.N_ACTIONS, int)
+        switches, best_x, decisions = 0, 0.0, 0
         prev_a, hold = np.asarray([-1], np.int32), np.asarray([0], np.int32)
         t = np.float32(temperature)
         learner = nrbf.LearnerState(self.weights, self.opt_state, np.int32(self.trials_done))
@@ -292,25 +360,47 @@ class SerialTrainer:
                 prev_a,
                 hold,
             )
-            prev_a = a_phys
+            free = not touching_obstacle(r.m, r.d, self._pairs)
             action = int(a_phys[0])
+            switched = action != int(prev_a[0])
+            prev_a = a_phys
             info = r.decide(action)
             self.physics_steps += cfg.physics_steps_per_decision
-            state, valid, learner = self._learn(
+            decisions += 1
+            state, valid, updated = self._learn(
                 learner, state, self._kinematics(), r.carry, s, q, a_sym
             )
+            if learn:
+                learner = updated
             if bool(valid):
                 rewards.append(info.reward)
                 actions.append(action)
+                counts[action] += 1
+                free_counts[action] += free
+                switches += switched
             wheels = r.d.xpos[r._wheels]
             stage = max(stage, int(scenes.stage_index(cfg.track, wheels, cfg.robot, yaw=yaw)))
+            x = float(r.d.qpos[0])
+            if np.isfinite(x):
+                best_x = max(best_x, x)
             if int(state.outcome) != E.RUNNING:
                 break
-        self.weights, self.opt_state = learner.weights, learner.opt_state
-        self.trials_done += 1
-        outcome = int(state.outcome)
+        if learn:
+            self.weights, self.opt_state = learner.weights, learner.opt_state
+            self.trials_done += 1
+        outcome = int(state.outcome) or E.TIMEOUT
+        self.last = TrialStats(
+            outcome,
+            float(np.sum(rewards)),
+            len(rewards),
+            counts,
+            free_counts,
+            switches,
+            best_x,
+            decisions,
+        )
         return {
-            "outcome": E.OUTCOME_NAMES[outcome if outcome else E.TIMEOUT],
+            "outcome": E.OUTCOME_NAMES[outcome],
             "mean_reward": float(np.mean(rewards)) if rewards else 0.0,
             "yaw": yaw,
             "stage": scenes.stage_record(cfg.track, stage),
@@ -322,6 +412,279 @@ class SerialTrainer:
         return E.Kinematics(d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.xpos.copy())
 
 
+# ----------------------------------------------------------------------------- the run folder
+
+CHECKPOINT_EVERY = 50  # trials between checkpoints (all kept: Fig. 6 reads every one)
+TRIALS_FILE = "trials.jsonl"
+GREEDY_PAPER_FILE = "greedy-paper.jsonl"  # the final greedy policy on the paper's 14 cases
+EVAL_TRIAL_TIME = LearnerParams().max_trial_time  # s: the greedy evaluations' trials (60 s)
+
+
+def serial_config(
+    env: E.EnvConfig, trials: int, seed: int, checkpoint_every: int = CHECKPOINT_EVERY
+) -> TrainConfig:
+    """The :class:`TrainConfig` of a serial run: one robot, a round is one trial."""
+    return TrainConfig(
+        env=env,
+        num_envs=1,
+        trials=trials,
+        seed=seed,
+        checkpoint_every=checkpoint_every,
+        backend="serial",
+    )
+
+
+class _Block:
+    """The metrics of the trials since the last checkpoint, as a :class:`RoundMetrics`."""
+
+    def __init__(self) -> None:
+        self.stats: list[TrialStats] = []
+        self.start = time.perf_counter()
+        self.steps = 0
+
+    def metrics(self, alpha: float) -> RoundMetrics:
+        st = self.stats
+        outcomes = np.bincount([x.outcome for x in st], minlength=len(E.OUTCOME_NAMES))
+        return RoundMetrics(
+            trials=len(st),
+            outcomes=outcomes,
+            reward_sum=sum(x.reward_sum for x in st),
+            updates=sum(x.updates for x in st),
+            action_counts=np.sum([x.action_counts for x in st], axis=0),
+            free_action_counts=np.sum([x.free_action_counts for x in st], axis=0),
+            switches=sum(x.switches for x in st),
+            progress_sum=sum(x.best_x for x in st),
+            alpha=alpha,
+            final_outcomes=np.asarray([x.outcome for x in st]),
+            decisions=sum(x.decisions for x in st),
+        )
+
+
+def _duration(seconds: float) -> str:
+    """``42 s``, ``3.5 min`` or ``1.2 h``."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.1f} min" if seconds < 5400 else f"{seconds / 3600:.1f} h"
+
+
+def _read_jsonl(path: pathlib.Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
+
+def _write_jsonl(path: pathlib.Path, rows: list[dict[str, Any]]) -> None:
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def train(
+    config: TrainConfig,
+    out: pathlib.Path | None,
+    resume: bool = False,
+    log: Callable[[str], None] = print,
+) -> SerialTrainer:
+    """Run (or, with ``resume``, continue) the serial run ``config`` into the folder ``out``.
+
+    ``out`` gets what ``train --out`` writes (:mod:`wheelleg_mjx.runner`): ``config.json``,
+    ``metrics.jsonl`` (a ``train`` row per ``config.checkpoint_every`` trials), orbax
+    ``checkpoints/<trials>/`` at trial 0, every ``checkpoint_every`` trials and the last (all
+    kept), ``policy.npz``, and ``trials.jsonl`` (one line per trial). ``resume`` continues
+    from the last checkpoint, bit-identically to a run never stopped; lines written after it
+    are dropped. ``out`` None: nothing is written. Returns the trainer after the last trial.
+    """
+    trainer = SerialTrainer(config.env, seed=config.seed)
+    lp = config.env.learner
+    rows: list[dict[str, Any]] = []
+    mngr = None
+    if out is not None:
+        out = pathlib.Path(out)
+        trials_file, metrics_file = out / TRIALS_FILE, out / runner.METRICS_FILE
+        if resume:
+            trainer.load_state(runner.restore_checkpoint(out, trainer.state))
+            done = trainer.trials_done
+            rows = _read_jsonl(trials_file)[:done]
+            if len(rows) != done:
+                raise runner.UsageError(
+                    f"--resume {out}: {TRIALS_FILE} has {len(rows)} trials, the checkpoint {done}"
+                )
+            metrics = [r for r in _read_jsonl(metrics_file) if r["trials_done"] <= done]
+            _write_jsonl(trials_file, rows)
+            _write_jsonl(metrics_file, metrics)
+            log(f"resumed {out} at trial {done}")
+        else:
+            out.mkdir(parents=True, exist_ok=True)
+            trials_file.write_text("")
+            metrics_file.write_text("")
+        (out / runner.CONFIG_FILE).write_text(json.dumps(config.to_json(), indent=2))
+        mngr = runner.checkpointer(out, max_to_keep=None)
+        if not resume:
+            runner.save_checkpoint(mngr, trainer.state, step=0)
+
+    def save_policy_file() -> None:
+        if out is not None:
+            w, g = np.asarray(trainer.weights), trainer.grid
+            save_policy(
+                out / POLICY_FILENAME,
+                w,
+                np.asarray(g.centres),
+                np.asarray(g.widths),
+                lp.force_scale,
+                lp.nu,
+            )
+
+    counts = collections.Counter(r["outcome"] for r in rows)
+    start, first = time.perf_counter(), trainer.trials_done
+    block = _Block()
+    n = config.trials
+    while trainer.trials_done < n:
+        res = trainer.trial(lp.temperature)
+        k = trainer.trials_done
+        counts[res["outcome"]] += 1
+        block.stats.append(trainer.last)
+        block.steps += trainer.last.decisions * config.env.physics_steps_per_decision
+        elapsed = time.perf_counter() - start
+        left = elapsed / (k - first) * (n - k)
+        log(
+            f"trial {k}/{n}: {res['outcome']} at x = {trainer.robot.d.qpos[0]:.2f} m "
+            f"(step yaw {res['yaw']:.1f}°), mean reward {res['mean_reward']:.4f} m²/s², "
+            f"{counts['success']} successes, {elapsed:.0f} s, {_duration(left)} left"
+        )
+        if out is None:
+            continue
+        row = {key: v for key, v in res.items() if key != "actions"}
+        row.update(trial=k, x=float(trainer.robot.d.qpos[0]), actions=res["actions"])
+        with open(out / TRIALS_FILE, "a") as f:
+            f.write(json.dumps(row) + "\n")
+        save_policy_file()
+        if k % config.checkpoint_every == 0 or k >= n:
+            seconds = time.perf_counter() - block.start
+            alpha = float(nrbf.alpha_schedule(lp)(k))
+            m = runner.metrics_row(
+                "train", trainer.state, block.metrics(alpha), seconds, block.steps
+            )
+            with open(out / runner.METRICS_FILE, "a") as f:
+                f.write(json.dumps(m) + "\n")
+            runner.save_checkpoint(mngr, trainer.state, step=k)
+            log(
+                f"  checkpoint {k}: {m['successes']} successes in the last {m['trials']} "
+                f"trials, α {m['alpha']:.4f}, {m['steps_per_s'] / 1e3:.1f} K steps/s"
+            )
+            block = _Block()
+    save_policy_file()
+    summary = ", ".join(f"{c} {name}" for name, c in sorted(counts.items()))
+    log(f"{trainer.trials_done} trials in {time.perf_counter() - start:.0f} s: {summary}")
+    return trainer
+
+
+# ----------------------------------------------------------------------------- greedy evaluation
+
+
+def eval_config(env: E.EnvConfig, trial_time: float, mirror: bool = False) -> E.EnvConfig:
+    """``env`` with greedy trials of ``trial_time`` seconds, on the track's side ``mirror``."""
+    lp = dataclasses.replace(env.learner, max_trial_time=trial_time)
+    track = dataclasses.replace(env.track, mirror=mirror)
+    return dataclasses.replace(env, learner=lp, track=track)
+
+
+def greedy_training_track(weights: Any, env: E.EnvConfig, yaws: Sequence[float]) -> dict[str, Any]:
+    """The greedy policy of ``weights`` (t = 0, no learning) on the training track of ``env``
+    at each of ``yaws``, as the MJX trainer's evaluation round runs it (:func:`eval_config`
+    gives the trial time and the side).
+
+    Returns per yaw: ``outcomes`` (names), ``progress_m`` (furthest x), and in all:
+    ``reward_sum``, ``updates``, ``action_counts`` and ``free_action_counts`` ``[7]``.
+    """
+    trainer = SerialTrainer(env)
+    trainer.weights = jnp.asarray(weights, jnp.float32)
+    out: dict[str, Any] = {"yaws": [float(y) for y in yaws], "outcomes": [], "progress_m": []}
+    reward, updates = 0.0, 0
+    counts, free = np.zeros(nrbf.N_ACTIONS, int), np.zeros(nrbf.N_ACTIONS, int)
+    for yaw in yaws:
+        trainer.trial(0.0, yaw=float(yaw), learn=False)
+        st = trainer.last
+        out["outcomes"].append(E.OUTCOME_NAMES[st.outcome])
+        out["progress_m"].append(st.best_x)
+        reward, updates = reward + st.reward_sum, updates + st.updates
+        counts, free = counts + st.action_counts, free + st.free_action_counts
+    out.update(
+        reward_sum=reward,
+        updates=updates,
+        action_counts=counts.tolist(),
+        free_action_counts=free.tolist(),
+    )
+    return out
+
+
+def greedy_paper_suite(
+    policy: Any, env: E.EnvConfig, log: Callable[[str], None] | None = None
+) -> list[dict[str, Any]]:
+    """The greedy ``policy`` (a :class:`wheelleg_mjx.policy.Policy`) on the paper's 14 cases
+    (:func:`wheelleg_mjx.evaluate.paper_suite`) in C MuJoCo with ``env``'s trial time: the
+    rows of ``evaluate --json``, each with ``free_actions`` ``[7]`` (its learning decisions
+    taken where no wheel touched an obstacle)."""
+    from wheelleg_mjx import evaluate as ev
+
+    evaluator, results = ev.Evaluator(env), []
+    for case in ev.paper_suite():
+        greedy = ev.Greedy(policy, env.learner.start_speed)
+        free = np.zeros(nrbf.N_ACTIONS, int)
+        pairs: dict[int, Any] = {}
+
+        def tally(robot: SerialRobot, action: int, greedy=greedy, free=free, pairs=pairs):
+            if greedy.learning:
+                p = pairs.setdefault(id(robot.m), obstacle_pairs(robot.m))
+                free[action] += not touching_obstacle(robot.m, robot.d, p)
+
+        r = evaluator.run(greedy, case, on_decision=tally)
+        r["free_actions"] = free.tolist()
+        results.append(r)
+        if log is not None:
+            log(f"  {case.label}: {r['outcome']} after {r['time_s']:.1f} s ({r['wall_s']:.0f} s)")
+    return results
+
+
+# ----------------------------------------------------------------------------- the CLI
+
+
+def add_run_flags(p: argparse.ArgumentParser) -> None:
+    """``--checkpoint-every`` and ``--resume`` of the serial run folder."""
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=CHECKPOINT_EVERY,
+        metavar="K",
+        help=f"trials between checkpoints, all kept (default {CHECKPOINT_EVERY}); "
+        "python -m wheelleg_mjx.fig6 --run DIR draws every one",
+    )
+    p.add_argument(
+        "--resume",
+        type=pathlib.Path,
+        default=None,
+        metavar="DIR",
+        help="continue the run in DIR from its last checkpoint with its saved config "
+        "(only --trials may be changed); bit-identical to a run never stopped",
+    )
+
+
+def resume_config(out: pathlib.Path, trials: int | None) -> TrainConfig:
+    """The saved config of the serial run in ``out`` (``trials`` replacing its own if given);
+    UsageError if there is none or it is not a serial run."""
+    file = out / runner.CONFIG_FILE
+    if not file.is_file():
+        raise runner.UsageError(f"--resume {out}: no {runner.CONFIG_FILE} there")
+    try:
+        config = TrainConfig.from_json(json.loads(file.read_text()))
+        if trials is not None:
+            config = dataclasses.replace(config, trials=trials)
+    except (ValueError, KeyError, TypeError) as e:
+        raise runner.UsageError(f"--resume {out}: unreadable {runner.CONFIG_FILE} ({e})") from None
+    if config.backend != "serial":
+        raise runner.UsageError(
+            f"--resume {out}: a {config.backend} run; continue it with python -m wheelleg_mjx.train"
+        )
+    return config
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m wheelleg_mjx.serial``: the paper's own setting, one trial after another."""
     configure_jax()
@@ -331,60 +694,49 @@ def main(argv: list[str] | None = None) -> int:
         "robot, one trial after another, the same controller and learner as the MJX trainer.",
     )
     lp = LearnerParams()
-    p.add_argument("--trials", type=int, default=500, help="trials to run (default 500)")
+    p.add_argument("--trials", type=int, default=None, help="trials to run (default 500)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed (default 0)")
     p.add_argument(
         "--out",
         type=pathlib.Path,
         default=None,
-        help="folder for trials.jsonl (one line per trial) and policy.npz (the weights after "
-        "the latest trial, for python -m wheelleg_mjx.evaluate --run); default: none",
+        help="run folder: config.json, metrics.jsonl, checkpoints/, policy.npz (the weights "
+        "after the latest trial) and trials.jsonl (one line per trial), as train --out writes, "
+        "for evaluate, fig6 and render --run; default: none",
     )
+    add_run_flags(p)
     add_learner_flags(p, lp)
     add_set_flag(p)
     args = p.parse_args(argv)
-    if args.trials <= 0:
+    if args.trials is not None and args.trials <= 0:
         p.error(f"--trials must be a positive integer, got {args.trials}")
+    if args.checkpoint_every <= 0:
+        p.error(f"--checkpoint-every must be a positive integer, got {args.checkpoint_every}")
     if (problem := learner_flags_error(args)) is not None:
         p.error(problem)
     try:
-        config = env_config_from_flags(E.EnvConfig(), args)
-    except ValueError as e:
+        if args.resume is not None:
+            out = args.resume
+            config = resume_config(out, args.trials)
+        else:
+            out = args.out
+            try:
+                env = env_config_from_flags(E.EnvConfig(), args)
+            except ValueError as e:
+                raise runner.UsageError(str(e)) from None
+            config = serial_config(env, args.trials or 500, args.seed, args.checkpoint_every)
+            if out is not None and out.exists() and not out.is_dir():
+                raise runner.UsageError(f"--out {out} is a file, not a folder")
+            if out is not None and (out / runner.CHECKPOINT_DIR).exists():
+                raise runner.UsageError(f"--out {out} already holds a run; use --resume {out}")
+            if out is not None:
+                try:
+                    out.mkdir(parents=True, exist_ok=True)
+                except OSError as e:
+                    raise runner.UsageError(f"--out {out}: {e.strerror}") from None
+        train(config, out, resume=args.resume is not None, log=lambda x: print(x, flush=True))
+    except runner.UsageError as e:
         p.error(str(e))
-    lp = config.learner
-    trainer = SerialTrainer(config, seed=args.seed)
-    if args.out is not None:
-        try:
-            args.out.mkdir(parents=True, exist_ok=True)
-            (args.out / "trials.jsonl").write_text("")
-        except OSError as e:
-            p.error(f"--out {args.out}: {e.strerror}")
-    counts: collections.Counter[str] = collections.Counter()
-    start = time.perf_counter()
-    for k in range(args.trials):
-        res = trainer.trial(lp.temperature)
-        counts[res["outcome"]] += 1
-        print(
-            f"trial {k + 1}/{args.trials}: {res['outcome']} at x = {trainer.robot.d.qpos[0]:.2f} m "
-            f"(step yaw {res['yaw']:.1f}°), mean reward {res['mean_reward']:.4f} m²/s², "
-            f"{time.perf_counter() - start:.0f} s",
-            flush=True,
-        )
-        if args.out is not None:
-            row = {k: v for k, v in res.items() if k != "actions"}
-            row.update(trial=k + 1, x=float(trainer.robot.d.qpos[0]), actions=res["actions"])
-            with open(args.out / "trials.jsonl", "a") as f:
-                f.write(json.dumps(row) + "\n")
-            save_policy(
-                args.out / "policy.npz",
-                np.asarray(trainer.weights),
-                np.asarray(trainer.grid.centres),
-                np.asarray(trainer.grid.widths),
-                lp.force_scale,
-                lp.nu,
-            )
-    summary = ", ".join(f"{n} {name}" for name, n in sorted(counts.items()))
-    print(f"{args.trials} trials in {time.perf_counter() - start:.0f} s: {summary}")
     return 0
 
 
