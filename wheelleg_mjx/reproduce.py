@@ -310,7 +310,8 @@ def parse_temperatures(text: str) -> list[float]:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = T.parser()
+    p = T.parser(default_backend="")
+    p.set_defaults(backend=None)  # mjx, unless --resume finds a serial reproduction
     p.prog = "python -m wheelleg_mjx.reproduce"
     p.description = (
         "Train many independent runs of the paper's learner (seeds × temperatures) at once on "
@@ -329,7 +330,22 @@ def _parser() -> argparse.ArgumentParser:
         metavar="T1,T2,...",
         help="Boltzmann temperatures to compare, each with every seed (default: --temperature)",
     )
+    p.add_argument("--first-seed", type=int, dest="seed", help="the first seed (as --seed)")
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="serial: runs trained at once, one process per core (default: os.cpu_count())",
+    )
     return p
+
+
+def _saved_backend(out: pathlib.Path) -> str | None:
+    """The backend of the reproduction in ``out`` (None where its results.json is unreadable)."""
+    try:
+        return json.loads((out / RESULTS_FILE).read_text()).get("backend", "mjx")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -338,6 +354,20 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.seeds <= 0:
             raise UsageError(f"--seeds must be a positive integer, got {args.seeds}")
+        if args.jobs is not None and args.jobs <= 0:
+            raise UsageError(f"--jobs must be a positive integer, got {args.jobs}")
+        saved = None if args.resume is None else _saved_backend(args.resume)
+        if saved is not None and args.backend not in (None, "auto", saved):
+            raise UsageError(f"--resume {args.resume}: a {saved} reproduction, not {args.backend}")
+        backend = saved or T.choose_backend(args.backend or "mjx")[0]
+        if backend == "serial":
+            from wheelleg_mjx import serial_reproduce
+
+            temperatures = [args.temperature]
+            if args.temperatures is not None:
+                temperatures = parse_temperatures(args.temperatures)
+            runs = make_runs(temperatures, args.seed, args.seeds)
+            return serial_reproduce.main_from_args(args, runs)
         if args.resume is not None:
             out = args.resume
             if not (out / RESULTS_FILE).is_file():

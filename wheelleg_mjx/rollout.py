@@ -28,6 +28,7 @@ from wheelleg_mjx import nrbf
 
 BACKENDS = ("mjx", "serial")  # TrainConfig.backend
 
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """A training run: the environment, the batch and how long to train."""

@@ -460,7 +460,7 @@ class _Block:
         )
 
 
-def _duration(seconds: float) -> str:
+def format_duration(seconds: float) -> str:
     """``42 s``, ``3.5 min`` or ``1.2 h``."""
     if seconds < 90:
         return f"{seconds:.0f} s"
@@ -547,7 +547,7 @@ def train(
         log(
             f"trial {k}/{n}: {res['outcome']} at x = {trainer.robot.d.qpos[0]:.2f} m "
             f"(step yaw {res['yaw']:.1f}°), mean reward {res['mean_reward']:.4f} m²/s², "
-            f"{counts['success']} successes, {elapsed:.0f} s, {_duration(left)} left"
+            f"{counts['success']} successes, {elapsed:.0f} s, {format_duration(left)} left"
         )
         if out is None:
             continue
@@ -641,6 +641,33 @@ def greedy_paper_suite(
         if log is not None:
             log(f"  {case.label}: {r['outcome']} after {r['time_s']:.1f} s ({r['wall_s']:.0f} s)")
     return results
+
+
+def final_evaluation(
+    trainer: SerialTrainer,
+    out: pathlib.Path | None,
+    trial_time: float = EVAL_TRIAL_TIME,
+    log: Callable[[str], None] | None = None,
+) -> str:
+    """The trainer's greedy policy on the paper's 14 cases (``trial_time`` s each): the rows
+    go to ``out/greedy-paper.jsonl`` (``evaluate --json``'s), evaluate's table is returned."""
+    from wheelleg_mjx import evaluate as ev
+    from wheelleg_mjx.policy import Policy
+
+    lp, g = trainer.env.config.learner, trainer.grid
+    policy = Policy(
+        np.asarray(trainer.weights, np.float64),
+        np.asarray(g.centres),
+        np.asarray(g.widths),
+        lp.force_scale,
+        lp.nu,
+    )
+    env = eval_config(trainer.env.config, trial_time, trainer.env.config.track.mirror)
+    results = greedy_paper_suite(policy, env, log=log)
+    name = f"learned ({out})" if out is not None else "learned"
+    if out is not None:
+        _write_jsonl(out / GREEDY_PAPER_FILE, [{"policy": name, **r} for r in results])
+    return ev.table(results, name)
 
 
 # ----------------------------------------------------------------------------- the CLI

@@ -1,8 +1,12 @@
 """``python -m wheelleg_mjx.train``: the command line of one training run.
 
-Maps the flags onto a :class:`wheelleg_mjx.rollout.TrainConfig` and runs
-:func:`wheelleg_mjx.runner.train`: the jitted round of parallel trials is
+Maps the flags onto a :class:`wheelleg_mjx.rollout.TrainConfig` and runs one of two backends.
+``mjx`` (:func:`wheelleg_mjx.runner.train`): the jitted round of parallel trials is
 :mod:`wheelleg_mjx.rollout`'s, the loop, metrics and checkpoints :mod:`wheelleg_mjx.runner`'s.
+``serial`` (:func:`wheelleg_mjx.serial.train`): one robot in C MuJoCo, one trial after another,
+the paper's setting, then its greedy policy on the paper's 14 cases. ``auto`` (the default)
+picks MJX where JAX finds an accelerator and the serial trainer on a CPU-only machine. Both
+write the same run folder.
 """
 
 from __future__ import annotations
@@ -22,16 +26,19 @@ from wheelleg_mjx.cli import (
     add_set_flag,
     env_config_from_flags,
     learner_flags_error,
+    max_trial_time_error,
 )
 from wheelleg_mjx.rollout import TrainConfig
 from wheelleg_mjx.runner import CHECKPOINT_DIR, CONFIG_FILE, METRICS_FILE, UsageError, train
 
 __all__ = [
+    "BACKENDS",
     "CHECKPOINT_DIR",
     "CONFIG_FILE",
     "METRICS_FILE",
     "TrainConfig",
     "UsageError",
+    "choose_backend",
     "config_from_args",
     "main",
     "parser",
@@ -42,14 +49,41 @@ __all__ = [
 # ----------------------------------------------------------------------------- the CLI
 
 
-def parser() -> argparse.ArgumentParser:
+BACKENDS = ("auto", "mjx", "serial")
+
+
+def choose_backend(requested: str) -> tuple[str, str]:
+    """The backend ``--backend requested`` runs, and why (for the start line)."""
+    import jax
+
+    if requested != "auto":
+        return requested, f"--backend {requested}"
+    platform = jax.default_backend()
+    if platform != "cpu":
+        return "mjx", f"JAX found a {platform} accelerator; --backend serial forces the other"
+    return "serial", "JAX found no accelerator, only the CPU; --backend mjx forces the other"
+
+
+def parser(default_backend: str = "auto") -> argparse.ArgumentParser:
     """The flags of ``train`` (``reproduce`` adds its own to them)."""
+    from wheelleg_mjx.serial import CHECKPOINT_EVERY, EVAL_TRIAL_TIME
+
     d = TrainConfig()
     lp = d.env.learner
     p = Parser(
         prog="python -m wheelleg_mjx.train",
-        description="Learn obstacle negotiation with many MJX robots in parallel "
-        "(Bouton et al., ICRA 2017). Runs on the GPU when JAX finds one.",
+        description="Learn obstacle negotiation (Bouton et al., ICRA 2017): many MJX robots "
+        "in parallel where JAX finds an accelerator, else the paper's serial trainer on one "
+        "CPU core (--backend).",
+    )
+    p.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default=default_backend,
+        help="mjx: --num-envs robots per round in MJX; serial: one robot in C MuJoCo, one "
+        "trial after another (the paper's setting), then its greedy policy on the paper's 14 "
+        "cases; auto: mjx where JAX finds an accelerator, else serial "
+        f"(default {default_backend or 'mjx'})",
     )
     p.add_argument(
         "--num-envs",
@@ -99,20 +133,39 @@ def parser() -> argparse.ArgumentParser:
         default=0,
         help="rounds between greedy evaluations (default 0: only at the end)",
     )
+    p.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=None,
+        metavar="K",
+        help=f"mjx: rounds between checkpoints, the last two kept (default 1); serial: trials "
+        f"between checkpoints, all kept (default {CHECKPOINT_EVERY})",
+    )
+    p.add_argument(
+        "--eval-trial-time",
+        type=float,
+        default=EVAL_TRIAL_TIME,
+        metavar="SECONDS",
+        help="serial: seconds of each greedy evaluation trial on the paper's cases "
+        f"(default {EVAL_TRIAL_TIME:g})",
+    )
     add_set_flag(p)
     return p
 
 
-def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    """The run's config from the flags; UsageError on a bad value."""
+def config_from_args(args: argparse.Namespace, backend: str = "mjx") -> TrainConfig:
+    """The run's config from the flags for ``backend``; UsageError on a bad value."""
     d = TrainConfig()
     for flag, value in (
         ("--num-envs", args.num_envs),
         ("--trials", args.trials),
         ("--rounds-per-call", args.rounds_per_call),
+        ("--checkpoint-every", args.checkpoint_every or 1),
     ):
         if value <= 0:
             raise UsageError(f"{flag} must be a positive integer, got {value}")
+    if (problem := max_trial_time_error(args.eval_trial_time)) is not None:
+        raise UsageError(problem.replace("--max-trial-time", "--eval-trial-time"))
     if args.eval_every < 0:
         raise UsageError(f"--eval-every must be >= 0, got {args.eval_every}")
     if not (math.isfinite(args.yaw_max) and 0 <= args.yaw_max <= 90):
@@ -121,6 +174,11 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         raise UsageError(problem)
     try:
         env = dataclasses.replace(env_config_from_flags(d.env, args), yaw_max=args.yaw_max)
+        if backend == "serial":
+            from wheelleg_mjx.serial import CHECKPOINT_EVERY, serial_config
+
+            k = args.checkpoint_every or CHECKPOINT_EVERY
+            return serial_config(env, args.trials, args.seed, k)
         return TrainConfig(
             env=env,
             num_envs=args.num_envs,
@@ -128,9 +186,31 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             seed=args.seed,
             rounds_per_call=args.rounds_per_call,
             eval_every=args.eval_every,
+            checkpoint_every=args.checkpoint_every or 1,
         )
     except ValueError as e:  # a value the config dataclasses refuse
         raise UsageError(str(e)) from None
+
+
+def serial_warning(args: argparse.Namespace) -> str | None:
+    """The one-line warning about MJX-only flags given on the serial backend, or None."""
+    d = parser().parse_args([])
+    flags = [
+        flag
+        for flag, name in (
+            ("--num-envs", "num_envs"),
+            ("--rounds-per-call", "rounds_per_call"),
+            ("--eval-every", "eval_every"),
+        )
+        if getattr(args, name) != getattr(d, name)
+    ]
+    if not flags:
+        return None
+    verb = "does" if len(flags) == 1 else "do"
+    return (
+        f"warning: {', '.join(flags)} {verb} not apply to the serial backend (one robot, one "
+        "trial after another); ignored"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -147,14 +227,33 @@ def main(argv: list[str] | None = None) -> int:
                     config = dataclasses.replace(config, trials=args.trials)
             except (ValueError, KeyError, TypeError) as e:
                 raise UsageError(f"--resume {out}: unreadable {CONFIG_FILE} ({e})") from None
+            if args.backend not in ("auto", config.backend):
+                raise UsageError(
+                    f"--resume {out}: a {config.backend} run, not {args.backend}; "
+                    f"drop --backend or pass --backend {config.backend}"
+                )
+            backend, why = config.backend, f"the run in {out} was trained with it"
         else:
-            config = config_from_args(args)
+            backend, why = choose_backend(args.backend)
+            config = config_from_args(args, backend)
             out = args.out or pathlib.Path("runs") / time.strftime("%Y%m%d-%H%M%S")
             if out.exists() and not out.is_dir():
                 raise UsageError(f"--out {out} is a file, not a folder")
             if (out / CHECKPOINT_DIR).exists():
                 raise UsageError(f"--out {out} already holds a run; use --resume {out}")
-        train(config, out, resume=args.resume is not None)
+        print(f"backend: {backend} ({why})", flush=True)
+        if backend == "serial":
+            from wheelleg_mjx import serial
+
+            if warning := serial_warning(args):
+                print(warning, file=sys.stderr)
+            log = lambda s: print(s, flush=True)  # noqa: E731
+            trainer = serial.train(config, out, resume=args.resume is not None, log=log)
+            print(f"greedy policy after {trainer.trials_done} trials on the paper's cases:")
+            err = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+            print(serial.final_evaluation(trainer, out, args.eval_trial_time, log=err))
+        else:
+            train(config, out, resume=args.resume is not None)
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
