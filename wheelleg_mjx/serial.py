@@ -18,6 +18,7 @@ import dataclasses
 import functools
 import json
 import pathlib
+import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -468,9 +469,18 @@ def format_duration(seconds: float) -> str:
 
 
 def _read_jsonl(path: pathlib.Path) -> list[dict[str, Any]]:
+    """The rows of a JSON-lines file; a last line cut short (a killed run) is left out."""
     if not path.is_file():
         return []
-    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+    rows = []
+    lines = [x for x in path.read_text().splitlines() if x.strip()]
+    for i, line in enumerate(lines):
+        try:
+            rows.append(json.loads(line))
+        except ValueError:
+            if i < len(lines) - 1:
+                raise
+    return rows
 
 
 def _write_jsonl(path: pathlib.Path, rows: list[dict[str, Any]]) -> None:
@@ -500,6 +510,8 @@ def train(
         out = pathlib.Path(out)
         trials_file, metrics_file = out / TRIALS_FILE, out / runner.METRICS_FILE
         if resume:
+            for tmp in (out / runner.CHECKPOINT_DIR).glob("*.orbax-checkpoint-tmp*"):
+                shutil.rmtree(tmp, ignore_errors=True)  # a save the kill cut short
             trainer.load_state(runner.restore_checkpoint(out, trainer.state))
             done = trainer.trials_done
             rows = _read_jsonl(trials_file)[:done]
@@ -586,6 +598,12 @@ def eval_config(env: E.EnvConfig, trial_time: float, mirror: bool = False) -> E.
     return dataclasses.replace(env, learner=lp, track=track)
 
 
+@functools.lru_cache(maxsize=4)
+def _eval_trainer(env: E.EnvConfig) -> SerialTrainer:
+    """A trainer for greedy trials on ``env``, compiled once per process."""
+    return SerialTrainer(env)
+
+
 def greedy_training_track(weights: Any, env: E.EnvConfig, yaws: Sequence[float]) -> dict[str, Any]:
     """The greedy policy of ``weights`` (t = 0, no learning) on the training track of ``env``
     at each of ``yaws``, as the MJX trainer's evaluation round runs it (:func:`eval_config`
@@ -594,7 +612,7 @@ def greedy_training_track(weights: Any, env: E.EnvConfig, yaws: Sequence[float])
     Returns per yaw: ``outcomes`` (names), ``progress_m`` (furthest x), and in all:
     ``reward_sum``, ``updates``, ``action_counts`` and ``free_action_counts`` ``[7]``.
     """
-    trainer = SerialTrainer(env)
+    trainer = _eval_trainer(env)
     trainer.weights = jnp.asarray(weights, jnp.float32)
     out: dict[str, Any] = {"yaws": [float(y) for y in yaws], "outcomes": [], "progress_m": []}
     reward, updates = 0.0, 0

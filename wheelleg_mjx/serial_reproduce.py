@@ -229,6 +229,35 @@ def serial_rows(path: pathlib.Path) -> list[dict[str, Any]]:
     return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
 
 
+def prepare(config: TrainConfig, runs: Sequence[Run], out: pathlib.Path) -> list[pathlib.Path]:
+    """The runs' folders under ``out``, each with its ``config.json``."""
+    folders = run_folders(out, runs)
+    for r, folder in zip(runs, folders, strict=True):
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / runner.CONFIG_FILE).write_text(json.dumps(r.config(config).to_json(), indent=2))
+    return folders
+
+
+def base_results(
+    config: TrainConfig,
+    runs: Sequence[Run],
+    folders: Sequence[pathlib.Path],
+    jobs: int,
+    eval_trial_time: float,
+) -> dict[str, Any]:
+    """What ``results.json`` holds before any run has finished a block."""
+    return {
+        "config": config.to_json(),
+        "runs": [dataclasses.asdict(r) for r in runs],
+        "device": "cpu",
+        "backend": "serial",
+        "jobs": jobs,
+        "run_folders": [f.name for f in folders],
+        "eval_trial_time": eval_trial_time,
+        "rounds": [],
+    }
+
+
 # ----------------------------------------------------------------------------- the jobs
 
 
@@ -267,21 +296,8 @@ def reproduce_serial(
     """Train and evaluate ``runs`` of the serial ``config``, ``jobs`` processes at a time, into
     ``out``; returns (and writes) ``results.json``. RuntimeError if a run's process failed."""
     out = pathlib.Path(out)
-    folders = run_folders(out, runs)
-    base = {
-        "config": config.to_json(),
-        "runs": [dataclasses.asdict(r) for r in runs],
-        "device": "cpu",
-        "backend": "serial",
-        "jobs": jobs,
-        "run_folders": [f.name for f in folders],
-        "eval_trial_time": eval_trial_time,
-        "rounds": [],
-    }
-    out.mkdir(parents=True, exist_ok=True)
-    for r, folder in zip(runs, folders, strict=True):
-        folder.mkdir(exist_ok=True)
-        (folder / runner.CONFIG_FILE).write_text(json.dumps(r.config(config).to_json(), indent=2))
+    folders = prepare(config, runs, out)
+    base = base_results(config, runs, folders, jobs, eval_trial_time)
 
     def save() -> dict[str, Any]:
         results = summarise(base, folders, config.env.yaw_max)
@@ -337,6 +353,8 @@ def reproduce_serial(
             if eval_seconds:
                 seconds += np.mean(eval_seconds) * evals / jobs
             left = f" | about {format_duration(seconds)} left"
+            if evals and not eval_seconds:
+                left += " and the greedy evaluations"
         return f"[{format_duration(elapsed)}] " + " | ".join(parts) + left
 
     try:
