@@ -247,7 +247,10 @@ def test_serial_c_mujoco_trainer_learns_like_the_mjx_trainer():
 def test_cli_runs_end_to_end(tmp_path):
     out = tmp_path / "run"
     # CONFIG's program (2 robots, 0.9 s trials): compiled once for the module, by full_run.
-    r = run_cli("--num-envs", "2", "--trials", "2", "--max-trial-time", "0.9", "--out", str(out))
+    r = run_cli(
+        *("--backend", "mjx", "--num-envs", "2", "--trials", "2", "--max-trial-time", "0.9"),
+        *("--out", str(out)),
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "[round 1/1]" in r.stdout
     for name in (T.CONFIG_FILE, T.METRICS_FILE, "policy.npz", T.CHECKPOINT_DIR):
