@@ -48,8 +48,8 @@ def test_run_folder_holds_what_train_writes(straight):
     assert CONFIG.backend == "serial" and CONFIG.num_envs == 1
     rows = [json.loads(x) for x in _lines(out / T.METRICS_FILE)]
     # The MJX runner's keys, from its own row writer.
-    zeros = RoundMetrics(*(np.zeros(n, int) for n in (1, 6, 1, 1, 7, 7, 1, 1, 1, 1, 1)))
-    keys = set(runner.metrics_row("train", trainer.state, jax.tree.map(np.squeeze, zeros), 1, 1))
+    ones = RoundMetrics(*(np.ones(n, int) for n in (1, 6, 1, 1, 7, 7, 1, 1, 1, 1, 1)))
+    keys = set(runner.metrics_row("train", trainer.state, jax.tree.map(np.squeeze, ones), 1, 1))
     assert [r["kind"] for r in rows] == ["train", "train"] and set(rows[0]) == keys
     assert [(r["trials_done"], r["trials"]) for r in rows] == [(2, 2), (4, 2)]
     assert rows[1]["alpha"] == pytest.approx(0.5 * 0.997**4, rel=1e-5)

@@ -160,7 +160,7 @@ def config_from_args(args: argparse.Namespace, backend: str = "mjx") -> TrainCon
         ("--num-envs", args.num_envs),
         ("--trials", args.trials),
         ("--rounds-per-call", args.rounds_per_call),
-        ("--checkpoint-every", args.checkpoint_every or 1),
+        ("--checkpoint-every", 1 if args.checkpoint_every is None else args.checkpoint_every),
     ):
         if value <= 0:
             raise UsageError(f"{flag} must be a positive integer, got {value}")
@@ -177,7 +177,7 @@ def config_from_args(args: argparse.Namespace, backend: str = "mjx") -> TrainCon
         if backend == "serial":
             from wheelleg_mjx.serial import CHECKPOINT_EVERY, serial_config
 
-            k = args.checkpoint_every or CHECKPOINT_EVERY
+            k = CHECKPOINT_EVERY if args.checkpoint_every is None else args.checkpoint_every
             return serial_config(env, args.trials, args.seed, k)
         return TrainConfig(
             env=env,
@@ -186,7 +186,7 @@ def config_from_args(args: argparse.Namespace, backend: str = "mjx") -> TrainCon
             seed=args.seed,
             rounds_per_call=args.rounds_per_call,
             eval_every=args.eval_every,
-            checkpoint_every=args.checkpoint_every or 1,
+            checkpoint_every=1 if args.checkpoint_every is None else args.checkpoint_every,
         )
     except ValueError as e:  # a value the config dataclasses refuse
         raise UsageError(str(e)) from None
