@@ -93,6 +93,43 @@ def test_resume_equals_uninterrupted(reproduction, tmp_path):
     assert resumed["greedy"]["outcomes_per_run"] == results["greedy"]["outcomes_per_run"]
 
 
+def _key_paths(tree, prefix=""):
+    """Every key of nested dicts (a list's items read through its first), as paths."""
+    if isinstance(tree, dict):
+        paths = set()
+        for k, v in tree.items():
+            paths |= {f"{prefix}/{k}"} | _key_paths(v, f"{prefix}/{k}")
+        return paths
+    if isinstance(tree, list) and tree:
+        return _key_paths(tree[0], f"{prefix}[]")
+    return set()
+
+
+def test_serial_backend_writes_the_mjx_backends_keys(reproduction, tmp_path):
+    """reproduce --backend serial: results.json has every key of the MJX backend's, with the
+    same meaning, so that one reader and one learning curve serve both."""
+    from test_serial_run import serial_reproduction
+
+    from wheelleg_mjx import serial as S
+
+    _, mjx = reproduction
+    config = S.serial_config(CONFIG.env, trials=2, seed=CONFIG.seed, checkpoint_every=1)
+    runs = R.make_runs([CONFIG.env.learner.temperature], CONFIG.seed, 1)
+    serial = serial_reproduction(tmp_path, runs, config, CONFIG.num_envs)
+    missing = _key_paths(mjx) - _key_paths(serial)
+    assert not missing, sorted(missing)
+    assert serial["backend"] == "serial" and serial["runs"] == [dataclasses.asdict(runs[0])]
+    assert [r["per_run"][0]["trials_done"] for r in serial["rounds"]] == [1, 2]
+    g = serial["greedy"]
+    assert g["yaws"] == mjx["greedy"]["yaws"] and g["trials_done_per_run"] == [2]
+    for side in (g, g["mirrored"]):
+        assert sum(side["outcomes_per_run"][0].values()) == CONFIG.num_envs
+    assert g["paper_suite"]["cases"] == ["beams"] and len(g["paper_suite"]["success_per_run"]) == 1
+    curve = R.learning_curve(serial)
+    np.testing.assert_array_equal(curve[CONFIG.env.learner.temperature]["trials"], [1, 2])
+    T.TrainConfig.from_json(serial["config"])  # evaluate --run reads it
+
+
 def test_greedy_summary_by_hand():
     outcomes = np.array(
         [

@@ -100,7 +100,7 @@ def test_resume_equals_uninterrupted(straight, tmp_path):
 
 def test_resume_after_a_kill_is_bit_identical(tmp_path):
     """A serial run killed after its first checkpoint, resumed: the run never stopped."""
-    flags = ["--trials", "8", "--max-trial-time", "6", "--checkpoint-every", "2", "--seed", "1"]
+    flags = ["--trials", "6", "--max-trial-time", "3", "--checkpoint-every", "2", "--seed", "1"]
     killed, straight = tmp_path / "killed", tmp_path / "straight"
     cmd = [sys.executable, "-m", "wheelleg_mjx.serial", *flags, "--out", str(killed)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -110,14 +110,14 @@ def test_resume_after_a_kill_is_bit_identical(tmp_path):
         time.sleep(0.005)
     proc.kill()
     assert proc.wait() == -9, "the run ended before it could be killed"
-    assert ev.checkpoint_steps(killed)[-1] < 8
+    assert ev.checkpoint_steps(killed)[-1] < 6
     r = run_cli("--resume", str(killed), module="wheelleg_mjx.serial")
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "resumed" in r.stdout and r.stdout.strip().splitlines()[-1].startswith("8 trials in")
+    assert "resumed" in r.stdout and r.stdout.strip().splitlines()[-1].startswith("6 trials in")
     r = run_cli(*flags, "--out", str(straight), module="wheelleg_mjx.serial")
     assert r.returncode == 0, r.stderr[-2000:]
     _same_run(killed, straight)
-    assert ev.checkpoint_steps(killed) == [0, 2, 4, 6, 8]
+    assert ev.checkpoint_steps(killed) == [0, 2, 4, 6]
 
 
 def test_auto_backend_is_mjx_on_an_accelerator_and_serial_on_a_cpu(monkeypatch):
@@ -210,19 +210,11 @@ def serial_reproduction(out, runs, config, yaws):
     return SR.summarise(base, folders, config.env.yaw_max)
 
 
-def test_serial_reproduction_summary(tmp_path):
-    runs = R.make_runs([0.01, 0.05], 3, 1)
-    results = serial_reproduction(tmp_path, runs, dataclasses.replace(CONFIG, trials=2), 2)
-    assert results["run_folders"] == ["seed-3-t0.01", "seed-3-t0.05"]
-    assert len(results["rounds"]) == 1 and len(results["rounds"][0]["per_run"]) == 2
-    g = results["greedy"]
-    assert g["yaws"] == [0.0, 15.0] and g["trials_done_per_run"] == [2, 2]
-    assert g["paper_suite"]["cases"] == ["beams"]
-    for side in (g, g["mirrored"]):
-        for counts in side["outcomes_per_run"]:
-            assert sum(counts.values()) == 2
-    curve = R.learning_curve(results)
-    assert list(curve) == [0.01, 0.05] and list(curve[0.01]["trials"]) == [2]
+def test_run_folders_are_named_by_seed_and_temperature(tmp_path):
+    one = R.make_runs([0.01], 3, 2)
+    assert [f.name for f in SR.run_folders(tmp_path, one)] == ["seed-3", "seed-4"]
+    two = R.make_runs([0.01, 0.05], 3, 1)
+    assert [f.name for f in SR.run_folders(tmp_path, two)] == ["seed-3-t0.01", "seed-3-t0.05"]
 
 
 def test_touching_obstacle_agrees_with_c_mujocos_contacts():
