@@ -7,6 +7,17 @@ C ``mj_step`` (an XLA custom call, :mod:`wheelleg_mjx._mj_step_ffi`) in one ``ja
 that no Python runs between two steps; ``SerialRobot(..., fused=False)`` calls the jitted control
 step from Python every step instead. The scripted experiments, the physics tests of the
 controller and the serial baseline of ``benchmarks/throughput.py`` all run through it.
+
+:class:`SerialTrainer` is the paper's serial learner on that robot, and :func:`train` runs it
+into the run folder that ``train --out`` writes (``train --backend serial`` and
+``python -m wheelleg_mjx.serial``), checkpoints every ``--checkpoint-every`` trials and
+bit-identical ``--resume`` included. :func:`greedy_training_track` and
+:func:`greedy_paper_suite` evaluate a learned policy greedily, with the share of action 1 away
+from the obstacles (:func:`touching_obstacle`, C MuJoCo's counterpart of
+:func:`wheelleg_mjx.env.touching_obstacle`).
+
+    python -m wheelleg_mjx.serial --trials 500 --max-trial-time 40 --out runs/s
+    python -m wheelleg_mjx.serial --resume runs/s --trials 1000
 """
 
 from __future__ import annotations
