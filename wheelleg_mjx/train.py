@@ -57,7 +57,8 @@ def choose_backend(requested: str) -> tuple[str, str]:
     import jax
 
     if requested != "auto":
-        return requested, f"--backend {requested}"
+        other = "serial" if requested == "mjx" else "mjx"
+        return requested, f"asked for with --backend {requested}; --backend {other} for the other"
     platform = jax.default_backend()
     if platform != "cpu":
         return "mjx", f"JAX found a {platform} accelerator; --backend serial forces the other"
@@ -95,7 +96,7 @@ def parser(default_backend: str = "auto") -> argparse.ArgumentParser:
         "--trials",
         type=int,
         default=d.trials,
-        help=f"training trials in all; rounded up to whole rounds "
+        help=f"training trials in all; mjx: rounded up to whole rounds "
         f"(default {d.trials}, as in the paper)",
     )
     p.add_argument("--seed", type=int, default=d.seed, help="PRNG seed (default 0)")
