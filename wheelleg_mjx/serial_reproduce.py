@@ -353,8 +353,10 @@ def reproduce_serial(
             if eval_seconds:
                 seconds += np.mean(eval_seconds) * evals / jobs
             left = f" | about {format_duration(seconds)} left"
-            if evals and not eval_seconds:
-                left += " and the greedy evaluations"
+            if evals and not eval_seconds and remaining:  # no evaluation timed yet
+                left = f" | about {format_duration(seconds)} of training left, then evaluations"
+            elif evals and not eval_seconds:
+                left = " | the greedy evaluations left"
         return f"[{format_duration(elapsed)}] " + " | ".join(parts) + left
 
     try:
