@@ -282,6 +282,15 @@ def touching_obstacle(m: mujoco.MjModel, d: mujoco.MjData, pairs: Any) -> bool:
     return any(mujoco.mj_geomDistance(m, d, g, o, dmax, None) < dmax for g, o in pairs)
 
 
+@functools.lru_cache(maxsize=8)
+def _shared_robot(config: E.EnvConfig) -> tuple[E.Env, SerialRobot]:
+    """The training track of ``config`` and its C-MuJoCo robot, built (and its decision program
+    compiled) once per process: the trainers of one config share them, each trial resets the
+    robot and poses the step."""
+    env = E.make_env(config)
+    return env, SerialRobot(env.mj_model, env.config)
+
+
 class SerialTrainer:
     """The paper's setting: one robot, one trial after another, C MuJoCo on one core.
 
@@ -294,9 +303,8 @@ class SerialTrainer:
     """
 
     def __init__(self, config: E.EnvConfig | None = None, seed: int = 0):
-        self.env = E.make_env(config)
+        self.env, self.robot = _shared_robot(config or E.EnvConfig())
         cfg = self.env.config
-        self.robot = SerialRobot(self.env.mj_model, cfg)
         lp = cfg.learner
         self.grid = nrbf.make_grid(lp.force_scale)
         self.optimizer = nrbf.make_optimizer(lp)
@@ -609,12 +617,6 @@ def eval_config(env: E.EnvConfig, trial_time: float, mirror: bool = False) -> E.
     return dataclasses.replace(env, learner=lp, track=track)
 
 
-@functools.lru_cache(maxsize=4)
-def _eval_trainer(env: E.EnvConfig) -> SerialTrainer:
-    """A trainer for greedy trials on ``env``, compiled once per process."""
-    return SerialTrainer(env)
-
-
 def greedy_training_track(weights: Any, env: E.EnvConfig, yaws: Sequence[float]) -> dict[str, Any]:
     """The greedy policy of ``weights`` (t = 0, no learning) on the training track of ``env``
     at each of ``yaws``, as the MJX trainer's evaluation round runs it (:func:`eval_config`
@@ -623,7 +625,7 @@ def greedy_training_track(weights: Any, env: E.EnvConfig, yaws: Sequence[float])
     Returns per yaw: ``outcomes`` (names), ``progress_m`` (furthest x), and in all:
     ``reward_sum``, ``updates``, ``action_counts`` and ``free_action_counts`` ``[7]``.
     """
-    trainer = _eval_trainer(env)
+    trainer = SerialTrainer(env)
     trainer.weights = jnp.asarray(weights, jnp.float32)
     out: dict[str, Any] = {"yaws": [float(y) for y in yaws], "outcomes": [], "progress_m": []}
     reward, updates = 0.0, 0
