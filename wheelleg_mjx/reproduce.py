@@ -315,7 +315,8 @@ def _parser() -> argparse.ArgumentParser:
     p.prog = "python -m wheelleg_mjx.reproduce"
     p.description = (
         "Train many independent runs of the paper's learner (seeds × temperatures) at once on "
-        "one device, then evaluate each greedy policy over the step yaws."
+        "one device (--backend mjx), or as serial runs, one process per CPU core (--backend "
+        "serial), then evaluate each greedy policy over the step yaws."
     )
     p.add_argument(
         "--seeds",
