@@ -10,8 +10,8 @@ import pytest
 from test_train import CONFIG, assert_one_line_error, run_cli
 
 from wheelleg_mjx import env as E
+from wheelleg_mjx import report, runner
 from wheelleg_mjx import reproduce as R
-from wheelleg_mjx import runner
 from wheelleg_mjx import train as T
 from wheelleg_mjx.policy import load_policy
 
@@ -125,9 +125,15 @@ def test_serial_backend_writes_the_mjx_backends_keys(reproduction, tmp_path):
     for side in (g, g["mirrored"]):
         assert sum(side["outcomes_per_run"][0].values()) == CONFIG.num_envs
     assert g["paper_suite"]["cases"] == ["beams"] and len(g["paper_suite"]["success_per_run"]) == 1
+    assert [[c["case"] for c in cases] for cases in g["paper_per_run"]] == [["beams"]]
     curve = R.learning_curve(serial)
     np.testing.assert_array_equal(curve[CONFIG.env.learner.temperature]["trials"], [1, 2])
     T.TrainConfig.from_json(serial["config"])  # evaluate --run reads it
+    (tmp_path / R.RESULTS_FILE).write_text(json.dumps(serial))
+    (row,) = report.run_rows(
+        tmp_path, report.load_results(tmp_path)
+    )  # the docs' tables read it too
+    assert row["trials"] == 2 and row["paper"][1] == 1 and row["side"][1] == CONFIG.num_envs
 
 
 def test_greedy_summary_by_hand():

@@ -170,6 +170,8 @@ def tasks(found: Sequence[Source], max_trial_time: float | None = None) -> list[
             config = dataclasses.replace(config, learner=lp)
         out.append(Task(k, 0, ev.initial_policy(config), config))
         for step in ev.checkpoint_steps(source.checkpoints):
+            if step == 0:  # the starting weights (a serial run's checkpoint 0), just added
+                continue
             key = (source.checkpoints, step)  # a stacked checkpoint is read once for its runs
             if key not in loaded:
                 loaded[key] = ev.checkpoint_policies(source.checkpoints, config, step)

@@ -217,8 +217,8 @@ def summarise(
         "regular_share_away_from_obstacles_per_run": [
             runner.regular_share(np.sum([r["free_actions"] for r in rs], axis=0)) for rs in paper
         ],
-        "results_per_run": paper,
     }
+    g["paper_per_run"] = paper  # per run, the rows of evaluate --suite paper --json
     results["greedy"] = g
     return results
 
