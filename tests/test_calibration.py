@@ -31,18 +31,19 @@ def _first_two(bot: SerialRobot, stall, action: int) -> np.ndarray:
     return rewards
 
 
-def test_c3_front_stall_the_crossing_action_shows_within_two_decisions(bot):
-    """C3, which the temperature t of eq. (6) is calibrated to: from the front wheels' stall,
-    relieving FR+RL earns at least t in one of its first two decisions; action 1 earns less."""
-    t = CONFIG.learner.temperature
-    assert _first_two(bot, lambda: HOLD.stall_front(bot), ctl.RELIEVE_FR_RL).max() >= t
-    assert _first_two(bot, lambda: HOLD.stall_front(bot), ctl.ADVANCE).max() < t
+def test_c3_front_stall_first_effect_of_the_crossing_action(bot):
+    """C3's measurement from the front wheels' stall (docs/calibration.md): relieving FR+RL
+    earns 2.2·10⁻³ m²/s² in its second decision, the largest temperature C3 allows; action 1
+    held earns nothing."""
+    front = _first_two(bot, lambda: HOLD.stall_front(bot), ctl.RELIEVE_FR_RL)
+    np.testing.assert_allclose(front, [0.9e-3, 2.2e-3], atol=0.3e-3)
+    assert _first_two(bot, lambda: HOLD.stall_front(bot), ctl.ADVANCE).max() < 0.2e-3
 
 
-def test_c3_rear_stall_the_crossing_action_shows_within_two_decisions(bot):
-    """C3 from the rear wheels' stall: freeing RR earns at least t within two decisions."""
-    t = CONFIG.learner.temperature
+def test_c3_rear_stall_first_effect_of_the_crossing_action(bot):
+    """C3's measurement from the rear wheels' stall: freeing RR earns 3.5·10⁻³ m²/s² in its
+    second decision; action 1 held earns nothing."""
     top = scenes.StepSpec().height + CONFIG.robot.wheel_radius - 0.01
     stall = lambda: HOLD.stall_rear(bot, top)  # noqa: E731
-    assert _first_two(bot, stall, ctl.FREE_RR).max() >= t
-    assert _first_two(bot, stall, ctl.ADVANCE).max() < t
+    np.testing.assert_allclose(_first_two(bot, stall, ctl.FREE_RR), [0.0, 3.5e-3], atol=0.3e-3)
+    assert _first_two(bot, stall, ctl.ADVANCE).max() < 0.2e-3

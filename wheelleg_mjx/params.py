@@ -348,15 +348,15 @@ class LearnerParams:
     alpha0: float = param(0.5, "-", "paper", "α at the first trial")
     alpha_decay: float = param(0.997, "-", "paper", "α is multiplied by this after every trial")
     temperature: float = param(
-        0.002,
+        0.01,
         "m²/s²",
-        "calibrated (C3, then C6, docs/calibration.md; the paper names t but gives no value). "
-        "C3: from a stall at the step the right crossing action earns at least t in one of "
-        "its first two decisions; measured 2.2·10⁻³ (front wheels, relieve FR+RL) and "
-        "3.5·10⁻³ m²/s² (rear wheels, free RR), so t ≤ 2.2·10⁻³. At 0.01 the first effect of "
-        "a crossing action is below t and exploration at a stall is nearly uniform. C6, "
-        "measured 2026-12-18 with the serial learner (C MuJoCo, 500 trials of 40 s, the same "
-        "seeds): see docs/calibration.md, 'The temperature'",
+        "assumed, the size of the reward gap (≈0.01-0.1) between a stalled action 1 and a "
+        "crossing action. Not calibrated: C3 (docs/calibration.md) asks t ≤ 2.2·10⁻³, the "
+        "first effect of the right crossing action from the front stall, but C6 prefers 0.01: "
+        "measured 2026-12-18 with the serial learner (C MuJoCo, 500 trials of 40 s, seeds 0, "
+        "1, 2, 4 paired), t = 0.002 succeeded 2.4 times as often in training (1,063 against "
+        "443 trials) and its greedy policies crossed fewer of the paper's cases (33 against "
+        "40 of 56): docs/calibration.md, 'The temperature'",
         "t, Boltzmann temperature of eq. (6)",
     )
     force_scale: float = param(
