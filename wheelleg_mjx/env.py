@@ -29,7 +29,7 @@ OUTCOME_NAMES = ("running", "success", "lateral", "tipped", "timeout", "blowup")
 
 
 MJX_INTEGRATORS = ("Euler", "implicitfast")  # MJCF spellings; what both MJX and C MuJoCo run
-BATCH_UPDATES = ("mean", "sequential")  # LearnerParams.batch_update
+BATCH_UPDATES = ("mean", "sum", "sequential")  # LearnerParams.batch_update
 CONES = ("pyramidal", "elliptic")  # RobotParams.cone, MJCF spellings
 INITIAL_Q = ("zero", "flat", "regular")  # LearnerParams.initial_q
 OBSTACLE_CONTACT_DISTANCE = 1e-3  # m: a wheel this close to an obstacle touches it
@@ -110,7 +110,7 @@ class EnvConfig:
 
     @property
     def physics_steps_per_trial(self) -> int:
-        """Physics steps of a full-length trial (a round runs every robot this long)."""
+        """Physics steps of a full-length trial."""
         return self.decisions_per_trial * self.physics_steps_per_decision
 
 

@@ -132,14 +132,35 @@ def batched_increment(
     Masked entries (valid_b false) contribute nothing even if their φ or δ is NaN/inf, and
     their action id may be anything.
     """
+    load, drive = load_and_drive(phi, actions, delta, valid)
+    return drive / jnp.maximum(1.0, load)
+
+
+def load_and_drive(
+    phi: jax.Array, actions: jax.Array, delta: jax.Array, valid: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """A_ia and D_ia of :func:`batched_increment`, each ``[N, 7]`` (masked entries left out)."""
     valid = jnp.asarray(valid, bool)
     onehot = valid[:, None] & (actions[:, None] == jnp.arange(N_ACTIONS))  # [B, 7]
     onehot = onehot.astype(phi.dtype)
     phi_m = jnp.where(valid[:, None], phi, 0.0)  # [B, N]
     delta_m = jnp.where(valid, delta, 0.0)  # [B]
-    load = phi_m.T @ onehot  # A [N, 7]
-    drive = (phi_m * delta_m[:, None]).T @ onehot  # D [N, 7]
-    return drive / jnp.maximum(1.0, load)
+    return phi_m.T @ onehot, (phi_m * delta_m[:, None]).T @ onehot
+
+
+def summed_increment(
+    phi: jax.Array, actions: jax.Array, delta: jax.Array, valid: jax.Array, alpha: jax.Array
+) -> jax.Array:
+    """The ``sum`` batch rule: weight increment per unit of α, ``[N, 7]`` (shapes as
+    :func:`batched_increment`).
+
+    Δw_ia = α · D_ia / max(1, α·A_ia): the sum of the B robots' eq. (9) increments, as B
+    serial updates against the same weights would add up, except where α·A_ia > 1, where it
+    is capped at a full step to the activation-weighted mean of their TD targets (a sum would
+    overshoot it). With B = 1 it is eq. (9) (α·φ_i ≤ 1). Returns D_ia / max(1, α·A_ia).
+    """
+    load, drive = load_and_drive(phi, actions, delta, valid)
+    return drive / jnp.maximum(1.0, alpha * load)
 
 
 def alpha_schedule(p: LearnerParams) -> optax.Schedule:
@@ -275,9 +296,9 @@ def q_learning_step(
     """Update the shared weights from B transitions ``t``, eqs. (5) and (9).
 
     α comes from ``learner.trials_done`` (optax schedule). ``p.batch_update`` picks how the B
-    transitions combine (:func:`batched_increment` for "mean", :func:`sequential_q_learning`
-    for "sequential"); with B = 1 both are eq. (9) exactly. ``trials_done`` is returned as it
-    came: the caller counts the trials.
+    transitions combine (:func:`batched_increment` for "mean", :func:`summed_increment` for
+    "sum", :func:`sequential_q_learning` for "sequential"); with B = 1 all are eq. (9)
+    exactly. ``trials_done`` is returned as it came: the caller counts the trials.
     """
     s_next = symmetry.symmetric_state(t.fx_next, t.beta_next, p.nu, xp=jnp)
     if p.batch_update == "sequential":
@@ -286,7 +307,12 @@ def q_learning_step(
     q_next = q_values(w, s_next, grid)
     q_sa = jnp.take_along_axis(t.q, t.a_sym[:, None], axis=-1)[:, 0]
     delta = td_error(t.reward, q_sa, q_next, p.gamma, t.terminal, t.end_value)  # eq. (5)
-    inc = batched_increment(features(t.s, grid), t.a_sym, delta, t.valid)  # eq. (9), batched
+    phi = features(t.s, grid)
+    if p.batch_update == "sum":
+        alpha = alpha_schedule(p)(learner.trials_done)
+        inc = summed_increment(phi, t.a_sym, delta, t.valid, alpha)  # eq. (9), summed
+    else:
+        inc = batched_increment(phi, t.a_sym, delta, t.valid)  # eq. (9), batched
     w, opt_state = apply_td_update(optimizer, learner.opt_state, w, inc, learner.trials_done, p)
     return learner._replace(weights=w, opt_state=opt_state)
 

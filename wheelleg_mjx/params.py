@@ -424,11 +424,14 @@ class LearnerParams:
         "mean",
         "-",
         "assumed (the paper trains one robot, so the question does not arise there). 'mean': "
-        "each unit moves by α times the mean TD error of the robots that loaded it, so a round "
-        "of B robots makes one update per decision (200 in a 60 s round), where B trials run "
-        "one after another make 200·B. 'sequential': eq. (9) robot after robot, each against "
-        "the weights the one before left (asynchronous one-step Q-learning), which gives the "
-        "paper's number of updates per trial",
+        "each unit moves by α times the mean TD error of the robots that loaded it, so B "
+        "robots make one update per decision (200 in 60 s), where B trials run one after "
+        "another make 200·B. 'sequential': eq. (9) robot after robot, each against the "
+        "weights the one before left (asynchronous one-step Q-learning), which gives the "
+        "paper's number of updates per trial. 'sum' (an option, not yet measured): the sum of "
+        "the B robots' eq. (9) increments, capped where α times a unit's total activation "
+        "exceeds 1 at a full step to their mean TD target; as cheap as 'mean', as many "
+        "updates as 'sequential' where the robots load different units",
         "how the B transitions of one decision update the shared Q-function",
     )
     explore_hold: int = param(

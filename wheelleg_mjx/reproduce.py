@@ -3,12 +3,12 @@
 A reproduction is a set of *runs*: every Boltzmann temperature of ``--temperatures`` (default:
 the one of ``--temperature``) with each of ``--seeds`` seeds. Each run is one complete,
 independent training run of :mod:`wheelleg_mjx.train` (its own weights, α schedule, PRNG stream
-and ``--num-envs`` robots); the runs are stacked and the trainer's jitted round is ``vmap``-ped
-over them, so R runs of B robots cost one batch of R·B robots. The run (t, seed) is the same
-computation as ``python -m wheelleg_mjx.train --temperature t --seed seed`` with the same
-other flags (tested). Every temperature gets the same seeds, so temperatures compare paired.
+and ``--num-envs`` robots); the runs are stacked and the trainer's jitted chunk of flowing
+trials is ``vmap``-ped over them, so R runs of B robots cost one batch of R·B robots. The run
+(t, seed) is the same computation as ``python -m wheelleg_mjx.train --temperature t --seed
+seed`` with the same other flags (tested). Every temperature gets the same seeds, so temperatures compare paired.
 
-After the training rounds (and every ``--eval-every`` rounds), every run's greedy policy (t = 0,
+After the training (and every ``--eval-every`` chunks), every run's greedy policy (t = 0,
 no learning) runs on the training track and on its mirror image, with the step turned to B
 evenly spaced yaws in [0, yaw_max], as in the paper's claim that the learned policy "reach[es]
 the top of the last obstacle for any approach angle". It also reports the share of action 1
@@ -18,8 +18,8 @@ mode, III-A).
     python -m wheelleg_mjx.reproduce --seeds 8 --num-envs 512 --out runs/repro
     python -m wheelleg_mjx.reproduce --seeds 4 --temperatures 0.01,0.003,0.001
 
-Writes ``results.json`` in the output folder after every round (per run and round: the training
-round's outcomes, reward and α; greedy success per run and per yaw), ``learning_curve.png`` and
+Writes ``results.json`` in the output folder after every chunk (per run and chunk: the training
+chunk's outcomes, reward and α; greedy success per run and per yaw), ``learning_curve.png`` and
 orbax checkpoints of the stacked training state; ``--resume DIR`` continues an interrupted
 reproduction. Each run also writes what ``train`` writes (``config.json``, ``metrics.jsonl``,
 ``checkpoints/``, ``policy.npz``) into ``runs/<NN>-t<T>-seed<S>/``: the loop is
@@ -35,6 +35,7 @@ import math
 import pathlib
 import sys
 import time
+import warnings
 from typing import Any
 
 import jax
@@ -44,11 +45,11 @@ from wheelleg_mjx import configure_jax
 from wheelleg_mjx import env as E
 from wheelleg_mjx import train as T
 from wheelleg_mjx.rollout import (
-    RoundMetrics,
+    ChunkMetrics,
     TrainConfig,
     TrainState,
-    compiled_rounds,
     evaluation_yaws,
+    greedy_evaluation,
     make_trainer,
 )
 from wheelleg_mjx.runner import (
@@ -112,8 +113,8 @@ def _by_temperature(runs: list[Run], values: list[float]) -> dict[float, list[fl
     return groups
 
 
-def _side_summary(first: RoundMetrics, config: TrainConfig) -> dict[str, Any]:
-    """The greedy summary of one side from its evaluation round's metrics (stacked over runs)."""
+def _side_summary(first: ChunkMetrics, config: TrainConfig) -> dict[str, Any]:
+    """The greedy summary of one side from its evaluation's metrics (stacked over runs)."""
     first = jax.tree.map(np.asarray, first)
     yaws = evaluation_yaws(config.env.yaw_max, config.num_envs)
     summary = greedy_summary(first.final_outcomes, yaws, config.env.yaw_max)
@@ -145,29 +146,27 @@ def reproduce(
         "config": config.to_json(),
         "runs": [dataclasses.asdict(r) for r in runs],
         "device": jax.devices()[0].device_kind,
-        "rounds": [],
+        "chunks": [],
     }
     if resume:
         if (out / RESULTS_FILE).is_file():
             results = json.loads((out / RESULTS_FILE).read_text())
-        rounds = _checkpointed_rounds(out)
-        results["rounds"] = results["rounds"][:rounds]
-    greedy_t = np.zeros(len(runs), np.float32)
+        chunks = _checkpointed_chunks(out)
+        results["chunks"] = results["chunks"][:chunks]
 
     def save() -> None:
         out.mkdir(parents=True, exist_ok=True)
         (out / RESULTS_FILE).write_text(json.dumps(results, indent=1))
 
-    def on_round(ts: TrainState, rows: list[dict[str, Any]], seconds: float) -> None:
-        results["rounds"].append({"per_run": rows, "seconds": seconds})
+    def on_chunk(ts: TrainState, rows: list[dict[str, Any] | None], seconds: float) -> None:
+        results["chunks"].append({"per_run": rows, "seconds": seconds})
         save()
 
-    def on_eval(ts: TrainState, first: RoundMetrics, final: bool, seconds: float) -> None:
+    def on_eval(ts: TrainState, first: ChunkMetrics, final: bool, seconds: float) -> None:
         t = time.perf_counter()
         summary = _side_summary(first, config)
-        mirror = compiled_rounds(make_trainer(mirrored(config)), len(runs))
-        _, m = mirror(ts, greedy_t, False, True)  # evaluate=True: B evenly spaced yaws
-        summary["mirrored"] = _side_summary(jax.tree.map(lambda x: x[:, 0], m), config)
+        m = greedy_evaluation(make_trainer(mirrored(config)), ts, len(runs))
+        summary["mirrored"] = _side_summary(m, config)
         summary["success_rate_both_sides_per_run"] = [
             (a + b) / 2
             for a, b in zip(
@@ -181,7 +180,7 @@ def reproduce(
         if final:
             results["greedy"] = summary
         else:
-            results["rounds"][-1]["greedy"] = summary
+            results["chunks"][-1]["greedy"] = summary
             report(summary, "    ")
         save()
 
@@ -199,7 +198,7 @@ def reproduce(
         for temp, vals in _by_temperature(runs, shares).items():
             log(f"{indent}t = {temp:g}: action 1 away from the obstacles {mean_sd(vals)}")
 
-    ts = train(config, out, resume, log, progress_fn=on_round, eval_fn=on_eval, runs=runs)
+    ts = train(config, out, resume, log, progress_fn=on_chunk, eval_fn=on_eval, runs=runs)
     np.save(out / WEIGHTS_FILE, np.asarray(ts.weights))
     g = results["greedy"]
     log(f"greedy evaluation ({config.num_envs} yaws in [0, {config.env.yaw_max}]°):")
@@ -216,8 +215,8 @@ def reproduce(
     return results
 
 
-def _checkpointed_rounds(out: pathlib.Path) -> int:
-    """The round of the last stacked checkpoint in ``out`` (0 if none)."""
+def _checkpointed_chunks(out: pathlib.Path) -> int:
+    """The chunk of the last stacked checkpoint in ``out`` (0 if none)."""
     if not (out / CHECKPOINT_DIR).is_dir():
         return 0
     return checkpointer(out).latest_step() or 0
@@ -226,23 +225,36 @@ def _checkpointed_rounds(out: pathlib.Path) -> int:
 def learning_curve(results: dict[str, Any]) -> dict[float, dict[str, np.ndarray]]:
     """Training success against trials, per temperature: mean and spread over the seeds.
 
-    Returns {t: {"trials": [K], "mean": [K], "sd": [K], "runs": [R, K]}} for K rounds, where
-    "trials" counts the trials completed by the end of each round (mean over runs) and the
-    success is the share of that round's trials that reached the top of the step.
+    Returns {t: {"trials": [K], "mean": [K], "sd": [K], "runs": [R, K]}} for K chunks, where
+    "trials" counts the trials completed by the end of each chunk (mean over runs) and the
+    success is the share of that chunk's completed trials that reached the top of the step.
+    A run that had completed its trials (no row) or completed none in a chunk counts as NaN
+    there, and the mean and spread are over the other runs.
     """
     runs = [Run(**r) for r in results["runs"]]
-    rates = np.array([[r["success_rate"] for r in rnd["per_run"]] for rnd in results["rounds"]])
-    done = np.array([[r["trials_done"] for r in rnd["per_run"]] for rnd in results["rounds"]])
+
+    def column(key: str) -> np.ndarray:
+        return np.array(
+            [
+                [np.nan if r is None or r[key] is None else r[key] for r in rnd["per_run"]]
+                for rnd in results["chunks"]
+            ],
+            float,
+        )
+
+    rates, done = column("success_rate"), column("trials_done")
     curves: dict[float, dict[str, np.ndarray]] = {}
     for t in dict.fromkeys(r.temperature for r in runs):
         cols = [i for i, r in enumerate(runs) if r.temperature == t]
         y = rates[:, cols].T  # [R, K]
-        curves[t] = {
-            "trials": done[:, cols].mean(axis=1),
-            "mean": y.mean(axis=0),
-            "sd": y.std(axis=0),
-            "runs": y,
-        }
+        with warnings.catch_warnings():  # a chunk in which no run of t has a value: NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            curves[t] = {
+                "trials": np.nanmean(done[:, cols], axis=1),
+                "mean": np.nanmean(y, axis=0),
+                "sd": np.nanstd(y, axis=0),
+                "runs": y,
+            }
     return curves
 
 

@@ -1,14 +1,26 @@
-"""The pure core of training: the learner's state and the jitted round of parallel trials.
+"""The pure core of training: the learner's state and the jitted chunk of flowing trials.
 
-A round: B robots start at the home pose, each before a step of its own random yaw, and run
-one trial each (a loop over 300 ms decisions, each a ``lax.scan`` over 1 ms physics steps).
-Robots whose trial ends early are parked (masked) until every robot's trial has ended, and
-the round ends there (a ``lax.while_loop``: at the latest after the trial's decisions); the
-trial count that drives α counts completed trials. ``rounds_per_call`` rounds are scanned
-inside one jitted call. Nothing here writes files or keeps state between calls: the loop,
-the checkpoints and the metrics are :mod:`wheelleg_mjx.runner`'s.
+B robots run on the training track, each before a step of its own yaw, and share one
+Q-function. The jitted unit is a *chunk*: ``decisions_per_chunk`` 300 ms decisions (a
+``lax.scan``), each a ``lax.scan`` over 1 ms physics steps, ``vmap``-ped over the robots once.
+How a robot's next trial starts is the *mode*, a traced argument of the one program:
 
-Batching rule for the shared weights: see :func:`wheelleg_mjx.nrbf.batched_increment`.
+- ``FLOW`` (training, the default schedule): a robot whose trial has ended (success,
+  sideways, tipped, blow-up, time-out) starts its next trial at the next decision, from the
+  home pose, before a newly drawn step yaw. The batch stays full and the robots spread over
+  every phase of a trial, as in Brax's or PureJaxRL's auto-reset.
+- ``ROUNDS`` (training, the other schedule): ended robots wait, parked at home and masked,
+  until every robot's trial has ended; then all start their next trial together.
+- ``ONCE`` (the greedy evaluation): each robot runs the one trial it was given and then stays
+  parked; decisions after the last robot has ended are skipped.
+
+Each decision updates the shared weights from the transitions of the robots that ran in it,
+with α = α(trials completed before the decision), and counts the trials that ended in it. The
+chunk carries the robots (:class:`Robots`) to the next chunk, so that training, checkpoints
+and resume go chunk by chunk. Nothing here writes files: the loop, the checkpoints and the
+metrics are :mod:`wheelleg_mjx.runner`'s.
+
+Batching rule for the shared weights: see :func:`wheelleg_mjx.nrbf.q_learning_step`.
 """
 
 from __future__ import annotations
@@ -26,23 +38,36 @@ import numpy as np
 from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
 
+SCHEDULES = ("flow", "rounds")  # TrainConfig.schedule
+FLOW, ROUNDS, ONCE = range(3)  # the chunk's mode (traced)
+NOT_STARTED = -1  # EnvState.outcome of a robot that waits for its first trial
+
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """A training run: the environment, the batch and how long to train."""
+    """A training run: the environment, the batch, the schedule and how long to train."""
 
     env: E.EnvConfig = E.EnvConfig()
     num_envs: int = 256
-    trials: int = 500
+    trials: int = 500  # completed trials after which the run stops (at the end of a chunk)
     seed: int = 0
-    rounds_per_call: int = 1
-    eval_every: int = 0  # rounds between greedy evaluations; 0: only at the end
-    checkpoint_every: int = 1  # rounds between checkpoints
+    chunk_decisions: int = 0  # decisions per jitted call; 0: those of one full trial
+    schedule: str = "flow"  # SCHEDULES
+    eval_every: int = 0  # chunks between greedy evaluations; 0: only at the end
+    checkpoint_every: int = 1  # chunks between checkpoints
 
     def __post_init__(self):
-        for name in ("num_envs", "trials", "rounds_per_call", "checkpoint_every"):
+        for name in ("num_envs", "trials", "checkpoint_every"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
+        if not (isinstance(self.chunk_decisions, int) and self.chunk_decisions >= 0):
+            raise ValueError(
+                f"chunk_decisions must be an integer >= 0, got {self.chunk_decisions!r}"
+            )
+        if self.schedule not in SCHEDULES:
+            raise ValueError(
+                f"schedule must be one of {', '.join(SCHEDULES)}, got {self.schedule!r}"
+            )
         if self.eval_every < 0:
             raise ValueError(f"eval_every must be >= 0, got {self.eval_every!r}")
         lp = self.env.learner
@@ -52,28 +77,29 @@ class TrainConfig:
             raise ValueError(f"max trial time must be positive, got {lp.max_trial_time!r}")
 
     @property
-    def rounds(self) -> int:
-        """Rounds needed for at least ``trials`` trials, in whole calls."""
-        calls = math.ceil(self.trials / (self.num_envs * self.rounds_per_call))
-        return calls * self.rounds_per_call
-
-    def physics_steps(self, decisions: int) -> int:
-        """Physics steps the batch ran in ``decisions`` decisions: a round runs until its last
-        robot ends, and the robots already ended (parked) step too."""
-        return int(decisions) * self.num_envs * self.env.physics_steps_per_decision
+    def decisions_per_chunk(self) -> int:
+        """Decisions of one jitted call: ``chunk_decisions``, or one full trial's if 0."""
+        return self.chunk_decisions or self.env.decisions_per_trial
 
     @property
-    def physics_steps_per_round(self) -> int:
-        """Physics steps of a round in which every robot runs the full trial length."""
-        return self.num_envs * self.env.physics_steps_per_trial
+    def mode(self) -> int:
+        """The chunk mode of this run's training (:data:`FLOW` or :data:`ROUNDS`)."""
+        return FLOW if self.schedule == "flow" else ROUNDS
+
+    def physics_steps(self, decisions: int) -> int:
+        """Physics steps the batch ran in ``decisions`` decisions: every robot steps in every
+        decision, the ones that wait (parked) too."""
+        return int(decisions) * self.num_envs * self.env.physics_steps_per_decision
 
     @property
     def program(self) -> tuple[E.EnvConfig, int, int]:
         """What shapes the compiled program: the environment (its temperature aside, which the
-        round takes as an argument), the batch and the rounds per call. Runs that differ only
-        in their temperature, length, seed or output folder share one compilation."""
+        chunk takes as an argument), the batch and the decisions per chunk. Runs that differ
+        only in their temperature, length, seed, schedule or output folder share one
+        compilation."""
         learner = dataclasses.replace(self.env.learner, temperature=0.0)
-        return dataclasses.replace(self.env, learner=learner), self.num_envs, self.rounds_per_call
+        env = dataclasses.replace(self.env, learner=learner)
+        return env, self.num_envs, self.decisions_per_chunk
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -91,66 +117,83 @@ class TrainConfig:
             track=TrainingSpec(**e["track"]),
             yaw_max=e["yaw_max"],
         )
-        return cls(**{**{k: v for k, v in d.items() if k != "env"}, "env": env})
+        retired = ("env", "rounds_per_call")  # rounds_per_call: the configs of round trainers
+        return cls(**{**{k: v for k, v in d.items() if k not in retired}, "env": env})
 
 
 class TrainState(NamedTuple):
-    """What a run carries from round to round (and what a checkpoint holds)."""
+    """The learner's part of what a run carries from chunk to chunk (and checkpoints)."""
 
     weights: jax.Array  # [375, 7] NRBF weights
     opt_state: Any  # optax state (the injected learning rate α)
     trials_done: jax.Array  # [] int32, completed trials
     key: jax.Array  # PRNG key
-    round: jax.Array  # [] int32, rounds completed
+    chunk: jax.Array  # [] int32, chunks completed
 
     @property
     def learner(self) -> nrbf.LearnerState:
         return nrbf.LearnerState(self.weights, self.opt_state, self.trials_done)
 
 
-class RoundMetrics(NamedTuple):
-    """Counts and sums of one round (summed over robots and decisions)."""
+class Robots(NamedTuple):
+    """The robots' part of what a run carries from chunk to chunk (and checkpoints)."""
 
-    trials: jax.Array
-    outcomes: jax.Array  # [6] trials ended per outcome (env.OUTCOME_NAMES)
+    states: E.EnvState  # [B] each robot's trial (outcome != RUNNING: ended, waiting)
+    best_x: jax.Array  # [B] furthest x reached in the current trial (m)
+    prev_a: jax.Array  # [B] int32 physical action of the previous decision (−1: none)
+    hold: jax.Array  # [B] int32 decisions the current exploratory draw is still held
+
+
+class ChunkMetrics(NamedTuple):
+    """Counts and sums of one chunk (over robots and decisions)."""
+
+    trials: jax.Array  # [] trials completed in the chunk
+    outcomes: jax.Array  # [6] of them per outcome (env.OUTCOME_NAMES)
     reward_sum: jax.Array  # sum of eq. (4) rewards over learning decisions
     updates: jax.Array  # learning decisions (transitions that updated the weights)
     action_counts: jax.Array  # [7] physical actions taken in learning decisions
     free_action_counts: jax.Array  # [7] the same, where no wheel touched an obstacle
     switches: jax.Array  # learning decisions whose action differs from the robot's previous one
-    progress_sum: jax.Array  # sum over robots of the furthest x reached (m)
-    alpha: jax.Array  # α at the end of the round
-    final_outcomes: jax.Array  # [B] int32, how each robot's trial ended (env.OUTCOME_NAMES)
-    decisions: jax.Array  # [] int32, decisions the round ran (all B robots at once)
+    progress_sum: jax.Array  # sum over the completed trials of the furthest x reached (m)
+    alpha: jax.Array  # α at the end of the chunk, α(trials completed)
+    final_outcomes: jax.Array  # [B] int32 how each robot's last trial ended in it (0: none)
+    decisions: jax.Array  # [] int32 decisions run (all B robots at once; ONCE skips the rest)
+    running: jax.Array  # [] robot-decisions of running robots (the useful share of the steps)
 
 
-class RoundCarry(NamedTuple):
-    """What one decision of a round hands to the next."""
+class DecisionTrace(NamedTuple):
+    """What each decision of a chunk reports, ``[decisions_per_chunk]`` each."""
+
+    trials_done: jax.Array  # trials completed before the decision
+    alpha: jax.Array  # α(trials_done): the learning rate of the decision's update
+    running: jax.Array  # robots running in the decision
+
+
+class ChunkCarry(NamedTuple):
+    """What one decision of a chunk hands to the next."""
 
     learner: nrbf.LearnerState
-    states: E.EnvState  # [B] the robots (parked at home once their trial has ended)
-    best_x: jax.Array  # [B] furthest x reached (m)
-    metrics: RoundMetrics
-    prev_a: jax.Array  # [B] int32 physical action of the previous decision (−1: none)
-    hold: jax.Array  # [B] int32 decisions the current exploratory draw is still held
-    k: jax.Array  # [] int32 decisions run so far
+    robots: Robots
+    metrics: ChunkMetrics
+    k: jax.Array  # [] int32 decisions of the chunk so far
 
 
 class DecisionHook:
-    """The host function the jitted round calls after every decision, ``fn(k, n, running)``.
+    """The host function the jitted chunk calls after every decision,
+    ``fn(k, n, running, trials_done)``.
 
     The compiled program is shared by every run of its shape, so the function is not part of
     it: the runner sets it for the length of a run (:meth:`calling`); by default nothing runs.
     """
 
     def __init__(self) -> None:
-        self.fn: Callable[[Any, Any, Any], None] | None = None
+        self.fn: Callable[[Any, Any, Any, Any], None] | None = None
 
-    def __call__(self, k, n, running) -> None:
+    def __call__(self, k, n, running, trials_done) -> None:
         if self.fn is not None:
-            self.fn(k, n, running)
+            self.fn(k, n, running, trials_done)
 
-    def calling(self, fn: Callable[[Any, Any, Any], None] | None):
+    def calling(self, fn: Callable[[Any, Any, Any, Any], None] | None):
         hook = self
 
         class _Scope:
@@ -168,14 +211,13 @@ class Trainer(NamedTuple):
     env: E.Env
     grid: nrbf.Grid
     optimizer: Any
-    rollout: Any  # (ts, states, temperature, learn) -> (ts, states, metrics), one round
-    reset: Any  # (yaws [B]) -> batched EnvState at the start of a trial
-    run_rounds: Any  # (ts, temperature, learn, evaluate) -> (ts, metrics [rounds_per_call])
+    # (ts, robots, temperature, learn, mode) -> (ts, robots, ChunkMetrics, DecisionTrace)
+    run_chunk: Any
     on_decision: DecisionHook
 
 
 def evaluation_yaws(yaw_max: float, num_envs: int) -> np.ndarray:
-    """The step yaws of a greedy evaluation round: ``num_envs`` evenly spaced in [0, yaw_max]."""
+    """The step yaws of a greedy evaluation: ``num_envs`` evenly spaced in [0, yaw_max]."""
     return np.linspace(0.0, yaw_max, num_envs, dtype=np.float32)
 
 
@@ -186,7 +228,23 @@ def init_train_state(trainer: Trainer, seed: int) -> TrainState:
         opt_state=trainer.optimizer.init(weights),
         trials_done=jnp.zeros((), jnp.int32),
         key=jax.random.PRNGKey(seed),
-        round=jnp.zeros((), jnp.int32),
+        chunk=jnp.zeros((), jnp.int32),
+    )
+
+
+def waiting_robots(trainer: Trainer, yaws: Any = None) -> Robots:
+    """B robots that wait for their first trial: it starts at the next decision, before the
+    step yaw ``yaws`` ``[B]`` in the ``ONCE`` mode, a newly drawn one in training."""
+    b = trainer.config.num_envs
+    shapes = jax.eval_shape(lambda y: jax.vmap(E.reset, (None, 0))(trainer.env, y), jnp.zeros(b))
+    states = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+    yaws = jnp.zeros(b) if yaws is None else jnp.asarray(yaws, jnp.float32)
+    states = states._replace(yaw=yaws, outcome=jnp.full(b, NOT_STARTED, jnp.int32))
+    return Robots(
+        states=states,
+        best_x=jnp.zeros(b, jnp.float32),
+        prev_a=jnp.full(b, -1, jnp.int32),
+        hold=jnp.zeros(b, jnp.int32),
     )
 
 
@@ -195,34 +253,30 @@ def count_actions(mask: jax.Array, actions: jax.Array) -> jax.Array:
     return jnp.sum(mask[:, None] & (actions[:, None] == jnp.arange(7)), 0)
 
 
-def park(state: E.EnvState, home: E.EnvState) -> E.EnvState:
-    """A robot whose trial has ended waits at home (masked) until the round ends."""
-    done = state.outcome != E.RUNNING  # [B]
+def select(mask: jax.Array, a: Any, b: Any) -> Any:
+    """Per robot, ``a`` where ``mask`` ``[B]`` else ``b`` (pytrees of ``[B, ...]`` arrays)."""
 
-    def pick(h, s):
-        return jnp.where(done.reshape(done.shape + (1,) * (s.ndim - done.ndim)), h, s)
+    def pick(x, y):
+        return jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 1)), x, y)
 
-    parked = jax.tree.map(pick, home, state)
-    return parked._replace(outcome=state.outcome)
+    return jax.tree.map(pick, a, b)
 
 
-def idle_updates(lp: Any, learner: nrbf.LearnerState, skipped: jax.Array) -> nrbf.LearnerState:
-    """The learner as ``skipped`` decisions in which no robot runs would leave it.
+def starts(mode: jax.Array, outcome: jax.Array) -> jax.Array:
+    """[B] bool: which robots start a trial at this decision, in chunk ``mode``.
 
-    Such a decision changes no weight (every transition is invalid) and ends no trial, but it
-    steps the optimizer: its update count, and α set from the completed trials. A round that
-    stops early applies them here, so that its state is the full-length round's.
+    outcome ``[B]``: how each robot's trial stands (RUNNING, an ended trial, NOT_STARTED).
     """
-    opt = learner.opt_state
-    lr = opt.hyperparams["learning_rate"]
-    alpha = jnp.asarray(nrbf.alpha_schedule(lp)(learner.trials_done), jnp.result_type(lr))
-    hyper = {**opt.hyperparams, "learning_rate": jnp.where(skipped > 0, alpha, lr)}
-    opt = opt._replace(count=opt.count + skipped.astype(opt.count.dtype), hyperparams=hyper)
-    return learner._replace(opt_state=opt)
+    waiting = outcome != E.RUNNING
+    return jnp.where(
+        mode == FLOW,
+        waiting,
+        jnp.where(mode == ROUNDS, waiting & jnp.all(waiting), outcome == NOT_STARTED),
+    )
 
 
 def make_trainer(config: TrainConfig) -> Trainer:
-    """Build the environment, the NRBF grid, the optimizer and the jitted round functions.
+    """Build the environment, the NRBF grid, the optimizer and the jitted chunk.
 
     Cached on ``config.program`` (values, not identities): runs of one shape share one
     trainer and so one compilation.
@@ -232,79 +286,86 @@ def make_trainer(config: TrainConfig) -> Trainer:
 
 @functools.cache
 def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
-    env_config, b, rounds_per_call = program
-    config = TrainConfig(env=env_config, num_envs=b, rounds_per_call=rounds_per_call)
+    env_config, b, n_chunk = program
+    config = TrainConfig(env=env_config, num_envs=b, chunk_decisions=n_chunk)
     env = E.make_env(config.env)
     lp = env.config.learner
     grid = nrbf.make_grid(lp.force_scale)
     optimizer = nrbf.make_optimizer(lp)
+    alpha = nrbf.alpha_schedule(lp)
     pivot_q = env.ix.pivot_q
-    n = env.config.decisions_per_trial
     n_outcomes = len(E.OUTCOME_NAMES)
     on_decision = DecisionHook()
+    reset = jax.vmap(E.reset, in_axes=(None, 0))
 
-    def rollout(ts: TrainState, states: E.EnvState, temperature, learn, fixed_length=False):
-        """One round from the given robot states: decisions until every trial has ended.
+    def decision(c: ChunkCarry, key: jax.Array, temperature, learn, mode) -> ChunkCarry:
+        """One decision of all B robots: start the trials due, choose, step, learn, count."""
+        r, m = c.robots, c.metrics
+        k_yaw, k_act = jax.random.split(key)
 
-        The round stops after the first decision that leaves no robot running; with
-        ``fixed_length`` (a traced bool: the same program) it runs all ``decisions_per_trial``
-        decisions, parked robots and all, and gives the same result.
-        """
-        home = jax.vmap(E.reset, in_axes=(None, 0))(env, states.yaw)
-        key, k_act = jax.random.split(ts.key)
+        # The trials that start here: from the home pose, before their step. A robot that
+        # does not start is parked at the home of its own trial if it has ended.
+        start = starts(mode, r.states.outcome)
+        drawn = jax.random.uniform(k_yaw, (b,), minval=0.0, maxval=env.config.yaw_max)
+        yaw = jnp.where(start & (mode != ONCE), drawn, r.states.yaw)
+        home = reset(env, yaw)
+        states = select(start, home, r.states)
+        best_x = jnp.where(start, 0.0, r.best_x)
+        prev_a = jnp.where(start, -1, r.prev_a)
+        hold = jnp.where(start, 0, r.hold)
 
-        def decision(c: RoundCarry) -> RoundCarry:
-            states, m = c.states, c.metrics
-            beta = states.data.qpos[:, pivot_q]
-            k_dec = jax.random.fold_in(k_act, c.k)
-            a_sym, a_phys, s, q = nrbf.select_actions(
-                lp,
-                grid,
-                c.learner.weights,
-                states.carry.fx,
-                beta,
-                states.learning,
-                k_dec,
-                temperature,
-            )
-            a_sym, a_phys, hold = nrbf.persist(
-                lp, a_sym, a_phys, beta, c.prev_a, c.hold, states.learning, temperature
-            )
-            active = states.outcome == E.RUNNING
-            free = ~jax.vmap(E.touching_obstacle, in_axes=(None, 0))(env, states.data)
-            new_states, dec = jax.vmap(E.decide, in_axes=(None, 0, 0))(env, states, a_phys)
-            valid = dec.valid
-            t = nrbf.Transition(
-                s, q, a_sym, dec.reward, dec.fx, dec.beta, dec.terminal, valid, dec.end_value
-            )
-            updated = nrbf.q_learning_step(lp, grid, optimizer, c.learner, t)
-            learner = jax.tree.map(lambda u, o: jnp.where(learn, u, o), updated, c.learner)
-            ended = active & (new_states.outcome != E.RUNNING)
-            learner = learner._replace(
-                trials_done=learner.trials_done + jnp.sum(ended).astype(jnp.int32)
-            )
-            x = new_states.data.qpos[:, 0]
-            m = m._replace(
-                outcomes=m.outcomes
-                + jnp.sum(
-                    ended[:, None] & (new_states.outcome[:, None] == jnp.arange(n_outcomes)), 0
-                ),
-                reward_sum=m.reward_sum + jnp.sum(jnp.where(valid, dec.reward, 0.0)),
-                updates=m.updates + jnp.sum(valid),
-                action_counts=m.action_counts + count_actions(valid, a_phys),
-                free_action_counts=m.free_action_counts + count_actions(valid & free, a_phys),
-                switches=m.switches + jnp.sum(valid & (a_phys != c.prev_a)),
-                decisions=m.decisions + 1,
-            )
-            best_x = jnp.where(active & jnp.isfinite(x), jnp.maximum(c.best_x, x), c.best_x)
-            new_states = park(new_states, home)
-            running = jnp.sum(new_states.outcome == E.RUNNING)
-            jax.debug.callback(on_decision, c.k + 1, n, running)
-            prev_a = jnp.where(new_states.outcome == E.RUNNING, a_phys, -1)
-            return RoundCarry(learner, new_states, best_x, m, prev_a, hold, c.k + 1)
+        beta = states.data.qpos[:, pivot_q]
+        a_sym, a_phys, s, q = nrbf.select_actions(
+            lp, grid, c.learner.weights, states.carry.fx, beta, states.learning, k_act, temperature
+        )
+        a_sym, a_phys, hold = nrbf.persist(
+            lp, a_sym, a_phys, beta, prev_a, hold, states.learning, temperature
+        )
+        active = states.outcome == E.RUNNING
+        free = ~jax.vmap(E.touching_obstacle, in_axes=(None, 0))(env, states.data)
+        new_states, dec = jax.vmap(E.decide, in_axes=(None, 0, 0))(env, states, a_phys)
+        valid = dec.valid
+        t = nrbf.Transition(
+            s, q, a_sym, dec.reward, dec.fx, dec.beta, dec.terminal, valid, dec.end_value
+        )
+        # α of this update: α(trials completed before this decision), eq. (5).
+        updated = nrbf.q_learning_step(lp, grid, optimizer, c.learner, t)
+        learner = jax.tree.map(lambda u, o: jnp.where(learn, u, o), updated, c.learner)
+        ended = active & (new_states.outcome != E.RUNNING)
+        learner = learner._replace(
+            trials_done=learner.trials_done + jnp.sum(ended).astype(jnp.int32)
+        )
+        x = new_states.data.qpos[:, 0]
+        best_x = jnp.where(active & jnp.isfinite(x), jnp.maximum(best_x, x), best_x)
+        m = m._replace(
+            trials=m.trials + jnp.sum(ended),
+            outcomes=m.outcomes
+            + jnp.sum(ended[:, None] & (new_states.outcome[:, None] == jnp.arange(n_outcomes)), 0),
+            reward_sum=m.reward_sum + jnp.sum(jnp.where(valid, dec.reward, 0.0)),
+            updates=m.updates + jnp.sum(valid),
+            action_counts=m.action_counts + count_actions(valid, a_phys),
+            free_action_counts=m.free_action_counts + count_actions(valid & free, a_phys),
+            switches=m.switches + jnp.sum(valid & (a_phys != prev_a)),
+            progress_sum=m.progress_sum + jnp.sum(jnp.where(ended, best_x, 0.0)),
+            final_outcomes=jnp.where(ended, new_states.outcome, m.final_outcomes),
+            decisions=m.decisions + 1,
+            running=m.running + jnp.sum(active),
+        )
+        # Robots whose trial is over wait at home (masked) until theirs starts again.
+        waiting = new_states.outcome != E.RUNNING
+        new_states = select(waiting, home._replace(outcome=new_states.outcome), new_states)
+        prev_a = jnp.where(waiting, -1, a_phys)
+        robots = Robots(new_states, best_x, prev_a, hold)
+        return ChunkCarry(learner, robots, m, c.k + 1)
 
-        m0 = RoundMetrics(
-            trials=jnp.asarray(b, jnp.int32),
+    def run_chunk(ts: TrainState, robots: Robots, temperature, learn, mode):
+        """``decisions_per_chunk`` decisions from ``robots``, in chunk ``mode`` (traced: one
+        program for both schedules and the greedy evaluation); ``learn`` (traced) off leaves
+        the weights as they are. Returns the new state, the robots, the chunk's metrics and
+        its per-decision trace."""
+        key, k_chunk = jax.random.split(ts.key)
+        m0 = ChunkMetrics(
+            trials=jnp.zeros((), jnp.int32),
             outcomes=jnp.zeros(n_outcomes, jnp.int32),
             reward_sum=jnp.zeros((), jnp.float32),
             updates=jnp.zeros((), jnp.int32),
@@ -315,61 +376,41 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
             alpha=jnp.zeros((), jnp.float32),
             final_outcomes=jnp.zeros(b, jnp.int32),
             decisions=jnp.zeros((), jnp.int32),
-        )
-        c0 = RoundCarry(
-            learner=ts.learner,
-            states=states,
-            best_x=jnp.zeros(b, jnp.float32),
-            metrics=m0,
-            prev_a=jnp.full(b, -1, jnp.int32),
-            hold=jnp.zeros(b, jnp.int32),
-            k=jnp.zeros((), jnp.int32),
+            running=jnp.zeros((), jnp.int32),
         )
 
-        # The round ends as soon as every robot's trial has ended (unless ``fixed_length``).
-        def more(c: RoundCarry) -> jax.Array:
-            return (c.k < n) & (fixed_length | jnp.any(c.states.outcome == E.RUNNING))
+        def body(c: ChunkCarry, _):
+            key = jax.random.fold_in(k_chunk, c.k)
+            trace = DecisionTrace(
+                trials_done=c.learner.trials_done,
+                alpha=alpha(c.learner.trials_done).astype(jnp.float32),
+                running=jnp.sum(starts(mode, c.robots.states.outcome))
+                + jnp.sum(c.robots.states.outcome == E.RUNNING),
+            )
+            # In the greedy evaluation, the decisions after the last trial has ended are skipped.
+            go = (mode != ONCE) | (trace.running > 0)
+            c = jax.lax.cond(
+                go,
+                lambda c: decision(c, key, temperature, learn, mode),
+                lambda c: c._replace(k=c.k + 1),
+                c,
+            )
+            jax.debug.callback(on_decision, c.k, n_chunk, trace.running, c.learner.trials_done)
+            return c, trace
 
-        c = jax.lax.while_loop(more, decision, c0)
-        idle = idle_updates(lp, c.learner, n - c.k)
-        learner = jax.tree.map(lambda i, o: jnp.where(learn, i, o), idle, c.learner)
-        c = c._replace(learner=learner)
-        states, m = c.states, c.metrics
-        timeouts = jnp.sum(states.outcome == E.RUNNING).astype(jnp.int32)
-        trials_done = c.learner.trials_done + timeouts
-        m = m._replace(
-            outcomes=m.outcomes.at[E.TIMEOUT].add(timeouts),
-            progress_sum=jnp.sum(c.best_x),
-            final_outcomes=jnp.where(states.outcome == E.RUNNING, E.TIMEOUT, states.outcome),
-            alpha=nrbf.alpha_schedule(lp)(trials_done).astype(jnp.float32),
-        )
-        w, opt_state = c.learner.weights, c.learner.opt_state
-        ts = TrainState(w, opt_state, trials_done, key, ts.round + 1)
-        return ts, states, m
-
-    def one_round(ts: TrainState, temperature, learn, evaluate):
-        key, k_yaw = jax.random.split(ts.key)
-        drawn = jax.random.uniform(k_yaw, (b,), minval=0.0, maxval=env.config.yaw_max)
-        even = jnp.asarray(evaluation_yaws(env.config.yaw_max, b))
-        yaws = jnp.where(evaluate, even, drawn)
-        states = jax.vmap(E.reset, in_axes=(None, 0))(env, yaws)
-        ts, _, m = rollout(ts._replace(key=key), states, temperature, learn)
-        return ts, m
-
-    def run_rounds(ts: TrainState, temperature, learn, evaluate):
-        def body(ts, _):
-            return one_round(ts, temperature, learn, evaluate)
-
-        return jax.lax.scan(body, ts, None, length=rounds_per_call)
+        c0 = ChunkCarry(ts.learner, robots, m0, jnp.zeros((), jnp.int32))
+        c, trace = jax.lax.scan(body, c0, None, length=n_chunk)
+        learner = c.learner
+        m = c.metrics._replace(alpha=alpha(learner.trials_done).astype(jnp.float32))
+        ts = TrainState(learner.weights, learner.opt_state, learner.trials_done, key, ts.chunk + 1)
+        return ts, c.robots, m, trace
 
     return Trainer(
         config=config,
         env=env,
         grid=grid,
         optimizer=optimizer,
-        rollout=jax.jit(rollout),
-        reset=jax.jit(jax.vmap(functools.partial(E.reset, env))),
-        run_rounds=jax.jit(run_rounds),
+        run_chunk=jax.jit(run_chunk),
         on_decision=on_decision,
     )
 
@@ -378,21 +419,64 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
 def _compiled(program: tuple[E.EnvConfig, int, int], runs: int | None) -> Any:
     trainer = _trainer_for(program)
     ts = init_train_state(trainer, 0)
+    robots = waiting_robots(trainer)
     if runs is None:
-        fn, temperature = trainer.run_rounds, jnp.float32(0.0)
+        fn, temperature = trainer.run_chunk, jnp.float32(0.0)
     else:
-        fn = jax.jit(jax.vmap(trainer.run_rounds, in_axes=(0, 0, None, None)))
-        ts = jax.tree.map(lambda x: jnp.stack([x] * runs), ts)
+        fn = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, 0, 0, None, None)))
+        ts, robots = stack([ts] * runs), stack([robots] * runs)
         temperature = jnp.zeros(runs, jnp.float32)
-    return fn.lower(ts, temperature, True, False).compile()
+    return fn.lower(ts, robots, temperature, True, jnp.int32(FLOW)).compile()
 
 
-def compiled_rounds(trainer: Trainer, runs: int | None = None) -> Any:
-    """``trainer.run_rounds`` compiled ahead of time, so that compile time is measured apart
-    from run time: ``(ts, temperature, learn, evaluate) -> (ts, metrics [rounds_per_call])``.
+def compiled_chunk(trainer: Trainer, runs: int | None = None) -> Any:
+    """``trainer.run_chunk`` compiled ahead of time, so that compile time is measured apart
+    from run time: ``(ts, robots, temperature, learn, mode) -> (ts, robots, ChunkMetrics,
+    DecisionTrace)``; ``mode`` an int32 (:data:`FLOW`, :data:`ROUNDS`, :data:`ONCE`).
 
-    With ``runs``, ``vmap``-ped over a leading axis of ``runs`` independent runs (of ``ts``
-    and of the temperatures). Cached on the program's values and ``runs``; one program serves
-    training and the greedy evaluation.
+    With ``runs``, ``vmap``-ped over a leading axis of ``runs`` independent runs (of ``ts``,
+    the robots and the temperatures). Cached on the program's values and ``runs``; one
+    program serves both schedules and the greedy evaluation.
     """
     return _compiled(trainer.config.program, runs)
+
+
+def stack(trees: list[Any]) -> Any:
+    """Pytrees stacked along a new leading axis (one entry per run)."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def add_metrics(a: ChunkMetrics, b: ChunkMetrics) -> ChunkMetrics:
+    """Two chunks' metrics as one: counts and sums added, α and the last outcomes of ``b``
+    where it has them."""
+    return ChunkMetrics(
+        **{f: getattr(a, f) + getattr(b, f) for f in ChunkMetrics._fields},
+    )._replace(
+        alpha=b.alpha,
+        final_outcomes=jnp.where(b.final_outcomes != E.RUNNING, b.final_outcomes, a.final_outcomes),
+    )
+
+
+def greedy_evaluation(trainer: Trainer, ts: TrainState, runs: int | None = None) -> ChunkMetrics:
+    """Every robot's one greedy trial (t = 0, no learning) before the evenly spaced yaws of
+    :func:`evaluation_yaws`, chunk after chunk until the last has ended: its metrics (one
+    trial per robot; ``final_outcomes`` how each ended).
+
+    With ``runs``, ``ts`` is stacked over that many runs and so are the metrics. The training
+    state is left as it was (its key included).
+    """
+    compiled = compiled_chunk(trainer, runs)
+    yaws = evaluation_yaws(trainer.config.env.yaw_max, trainer.config.num_envs)
+    robots = waiting_robots(trainer, yaws)
+    greedy = jnp.float32(0.0)
+    if runs is not None:
+        robots, greedy = stack([robots] * runs), jnp.zeros(runs, jnp.float32)
+    total = None
+    for _ in range(
+        math.ceil(trainer.env.config.decisions_per_trial / trainer.config.decisions_per_chunk)
+    ):
+        _, robots, m, _ = compiled(ts, robots, greedy, False, jnp.int32(ONCE))
+        total = m if total is None else add_metrics(total, m)
+        if not bool(jnp.any(robots.states.outcome == E.RUNNING)):
+            break
+    return total

@@ -1,18 +1,21 @@
-"""The training loop around the jitted core: rounds, greedy evaluations, metrics, checkpoints.
+"""The training loop around the jitted core: chunks, greedy evaluations, metrics, checkpoints.
 
 One loop (:func:`train`) serves a single run (the ``train`` command) and R independent runs
 stacked along a leading axis and trained as one ``vmap``-ped program (the ``reproduce``
-command). Every run writes the same outputs into its folder: ``config.json``,
-``metrics.jsonl`` (a row per training round and per greedy evaluation), orbax ``checkpoints/``
-and, at the end, ``policy.npz``. Progress reaches the caller through callbacks: ``log`` for
-lines of text, ``progress_fn`` after every training round and ``eval_fn`` after every greedy
-evaluation (as Brax's ``progress_fn``); the decision-by-decision lines inside a long round come
-from a :class:`DecisionPrinter` set on the trainer's hook for the length of the run.
+command). It runs chunks of decisions (:mod:`wheelleg_mjx.rollout`) until the run has
+completed its trials. Every run writes the same outputs into its folder: ``config.json``,
+``metrics.jsonl`` (a row per training chunk and per greedy evaluation), orbax
+``checkpoints/`` (the learner and the robots, so that a resumed run goes on bit for bit) and,
+at the end, ``policy.npz``. Progress reaches the caller through callbacks: ``log`` for lines
+of text, ``progress_fn`` after every training chunk and ``eval_fn`` after every greedy
+evaluation (as Brax's ``progress_fn``); the decision-by-decision lines inside a long chunk
+come from a :class:`DecisionPrinter` set on the trainer's hook for the length of the run.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import pathlib
@@ -28,12 +31,16 @@ import numpy as np
 from wheelleg_mjx import env as E
 from wheelleg_mjx.policy import POLICY_FILENAME, save_policy
 from wheelleg_mjx.rollout import (
-    RoundMetrics,
+    ChunkMetrics,
+    Robots,
     TrainConfig,
     TrainState,
-    compiled_rounds,
+    compiled_chunk,
+    greedy_evaluation,
     init_train_state,
     make_trainer,
+    stack,
+    waiting_robots,
 )
 
 CONFIG_FILE = "config.json"
@@ -41,10 +48,11 @@ METRICS_FILE = "metrics.jsonl"
 CHECKPOINT_DIR = "checkpoints"
 RUNS_DIR = "runs"  # a stacked training's per-run folders, under its output folder
 
-# progress_fn(ts, rows, seconds): after each training round; rows has one metrics row per run.
-ProgressFn = Callable[[TrainState, list[dict[str, Any]], float], None]
-# eval_fn(ts, metrics, final, seconds): after each greedy evaluation, with its round's metrics.
-EvalFn = Callable[[TrainState, RoundMetrics, bool, float], None]
+# progress_fn(ts, rows, seconds): after each training chunk; rows has one metrics row per run
+# (None for a stacked run that had already completed its trials and so did not train).
+ProgressFn = Callable[[TrainState, list[dict[str, Any] | None], float], None]
+# eval_fn(ts, metrics, final, seconds): after each greedy evaluation, with its metrics.
+EvalFn = Callable[[TrainState, ChunkMetrics, bool, float], None]
 
 
 class UsageError(Exception):
@@ -70,33 +78,34 @@ class Run:
 
 
 class DecisionPrinter:
-    """Prints progress inside a long round (called from the jitted round after every decision).
+    """Prints progress inside a long chunk (called from the jitted chunk after every decision).
 
-    A line is printed for a round's first and last decision and otherwise at most every
-    ``interval`` seconds of wall time, so that a slow CPU round shows life within seconds and a
-    fast GPU round does not flood the log. Under a ``vmap`` over ``group`` independent runs the
+    A line is printed for a chunk's first and last decision and otherwise at most every
+    ``interval`` seconds of wall time, so that a slow CPU chunk shows life within seconds and a
+    fast GPU chunk does not flood the log. Under a ``vmap`` over ``group`` independent runs the
     callback runs once per run and decision; the calls of one decision are summed into one line.
     """
 
     def __init__(self, interval: float = 10.0, group: int = 1) -> None:
         self.group = group
         self.interval = interval
-        self._k, self._calls, self._running = -1, 0, 0
+        self._k, self._calls, self._running, self._trials = -1, 0, 0, 0
         self._last = -math.inf  # wall time of the last line
 
-    def __call__(self, k, n, running) -> None:
+    def __call__(self, k, n, running, trials_done) -> None:
         if int(k) != self._k:
-            self._k, self._calls, self._running = int(k), 0, 0
+            self._k, self._calls, self._running, self._trials = int(k), 0, 0, 0
         self._calls += 1
         self._running += int(running)
+        self._trials += int(trials_done)
         if self._calls < self.group:
             return
         now = time.perf_counter()
         if int(k) in (1, int(n)) or now - self._last >= self.interval:
             self._last = now
             print(
-                f"  ... decision {int(k)}/{int(n)} of the round, "
-                f"{self._running} robots still running",
+                f"  ... decision {int(k)}/{int(n)} of the chunk, "
+                f"{self._running} robots running, {self._trials} trials completed",
                 file=sys.stderr,
                 flush=True,
             )
@@ -113,17 +122,24 @@ def checkpointer(out: pathlib.Path):
     return ocp.CheckpointManager((pathlib.Path(out) / CHECKPOINT_DIR).resolve(), options=options)
 
 
-def save_checkpoint(mngr, ts: TrainState, step: int | None = None) -> None:
-    """Save ``ts`` as checkpoint ``step`` (default: its round; give it for stacked states)."""
+def save_checkpoint(mngr, ts: TrainState, robots: Robots | None = None, step: int | None = None):
+    """Save ``ts`` and the ``robots`` as checkpoint ``step`` (default: its chunk; give it for
+    stacked states). The robots' pytree is saved as the list of its leaves."""
     import orbax.checkpoint as ocp
 
-    step = int(ts.round) if step is None else step
-    mngr.save(step, args=ocp.args.StandardSave(ts._asdict()))
+    step = int(ts.chunk) if step is None else step
+    tree = ts._asdict()
+    if robots is not None:
+        tree["robots"] = jax.tree.leaves(robots)
+    mngr.save(step, args=ocp.args.StandardSave(tree))
     mngr.wait_until_finished()
 
 
-def restore_checkpoint(out: pathlib.Path, template: TrainState) -> TrainState:
-    """The last checkpoint in ``out``; UsageError if there is none or it cannot be read."""
+def restore_checkpoint(
+    out: pathlib.Path, template: TrainState, robots: Robots
+) -> tuple[TrainState, Robots]:
+    """The last checkpoint in ``out``, shaped as ``template`` and ``robots``; UsageError if
+    there is none or it cannot be read."""
     import orbax.checkpoint as ocp
 
     if not (out / CHECKPOINT_DIR).is_dir():
@@ -133,17 +149,19 @@ def restore_checkpoint(out: pathlib.Path, template: TrainState) -> TrainState:
         step = mngr.latest_step()
         if step is None:
             raise UsageError(f"--resume {out}: no checkpoint in {out / CHECKPOINT_DIR}")
-        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, template._asdict())
+        tree = {**template._asdict(), "robots": jax.tree.leaves(robots)}
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
         restored = mngr.restore(step, args=ocp.args.StandardRestore(abstract))
     except UsageError:
         raise
     except Exception as e:  # orbax raises many kinds on a damaged folder
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise UsageError(f"--resume {out}: cannot read the checkpoint ({first[:160]})") from None
+    leaves = restored.pop("robots")
     ts = TrainState(**restored)
     if not bool(jnp.all(jnp.isfinite(ts.weights))):
         raise UsageError(f"--resume {out}: the checkpoint's weights are not finite")
-    return ts
+    return ts, jax.tree.unflatten(jax.tree.structure(robots), leaves)
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -159,18 +177,29 @@ def regular_share(free_action_counts: Any) -> float | None:
     return float(c[0]) / float(c.sum()) if c.sum() > 0 else None
 
 
-def metrics_row(kind: str, ts: TrainState, m: RoundMetrics, seconds: float, steps: int):
-    """One line of ``metrics.jsonl``: a round of one run (``kind`` "train" or "eval")."""
+def metrics_row(kind: str, ts: TrainState, m: ChunkMetrics, seconds: float, config: TrainConfig):
+    """One line of ``metrics.jsonl``: a chunk of one run (``kind`` "train" or "eval").
+
+    ``trials`` are the trials completed in the chunk; the rates and means are over them (None
+    when none ended). ``physics_steps`` counts every robot's steps, ``running_steps`` those of
+    robots whose trial was running (the useful ones: in the rounds schedule, parked robots
+    step too)."""
     m = jax.tree.map(np.asarray, m)
     trials = int(m.trials)
     updates = max(int(m.updates), 1)
+    steps = config.physics_steps(m.decisions)
+    running = int(m.running) * config.env.physics_steps_per_decision
+
+    def per_second(n: int) -> float | None:
+        return n / seconds if seconds > 0 else None
+
     return {
         "kind": kind,
-        "round": int(ts.round),
+        "chunk": int(ts.chunk),
         "trials_done": int(ts.trials_done),
         "trials": trials,
         "successes": int(m.outcomes[E.SUCCESS]),
-        "success_rate": float(m.outcomes[E.SUCCESS]) / trials,
+        "success_rate": float(m.outcomes[E.SUCCESS]) / trials if trials else None,
         "outcomes": {n: int(c) for n, c in zip(E.OUTCOME_NAMES[1:], m.outcomes[1:], strict=True)},
         "mean_reward": float(m.reward_sum) / updates,
         "updates": int(m.updates),
@@ -179,10 +208,13 @@ def metrics_row(kind: str, ts: TrainState, m: RoundMetrics, seconds: float, step
         "action_usage_away_from_obstacles": [int(c) for c in m.free_action_counts],
         "regular_share_away_from_obstacles": regular_share(m.free_action_counts),
         "mean_action_run": int(m.updates) / max(int(m.switches), 1),
-        "mean_progress_m": float(m.progress_sum) / trials,
+        "mean_progress_m": float(m.progress_sum) / trials if trials else None,
+        "decisions": int(m.decisions),
         "seconds": seconds,
         "physics_steps": steps,
-        "steps_per_s": steps / seconds if seconds > 0 else None,
+        "steps_per_s": per_second(steps),
+        "running_steps": running,
+        "running_steps_per_s": per_second(running),
         "blowups": int(m.outcomes[E.BLOWUP]),
     }
 
@@ -212,73 +244,74 @@ def train(
 ) -> TrainState:
     """Run (or resume) training of ``config`` into ``out``; returns the final state.
 
+    Chunk after chunk until ``config.trials`` trials have been completed: the chunk in which
+    the count reaches it is the last (trials still running then are not counted).
+
     With ``runs``, trains those independent runs at once (one ``vmap``-ped program; each
     run's temperature and seed replace ``config``'s): each writes the outputs of a single run
     into ``out/runs/<Run.folder>``, ``out`` holds the stacked checkpoints, from which
-    ``resume`` continues, and the state returned is stacked along a leading run axis.
+    ``resume`` continues, and the state returned is stacked along a leading run axis. A run
+    that has completed its trials keeps its state while the others go on, so that each is
+    the run ``train`` would make alone.
     """
     out = pathlib.Path(out)
     runs = None if runs is None else list(runs)
     trainer = make_trainer(config)
     stacked = runs is not None
+    mode = jnp.int32(config.mode)
     if stacked:
         n = len(runs)
-        states = [init_train_state(trainer, r.seed) for r in runs]
-        ts = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+        ts = stack([init_train_state(trainer, r.seed) for r in runs])
+        robots = stack([waiting_robots(trainer)] * n)
         run_configs = [r.config(config) for r in runs]
         folders = [out / RUNS_DIR / r.folder(i) for i, r in enumerate(runs)]
         temperature = jnp.asarray([r.temperature for r in runs], jnp.float32)
-        greedy_t = jnp.zeros(n, jnp.float32)
 
         def one(tree: Any, i: int) -> Any:
             return jax.tree.map(lambda x: x[i], tree)
-
-        def rounds_done(ts: TrainState) -> int:
-            return int(ts.round[0])
     else:
         n = 1
         ts = init_train_state(trainer, config.seed)
+        robots = waiting_robots(trainer)
         run_configs, folders = [config], [out]
         temperature = jnp.float32(config.env.learner.temperature)
-        greedy_t = jnp.float32(0.0)
 
         def one(tree: Any, i: int) -> Any:
             return tree
 
-        def rounds_done(ts: TrainState) -> int:
-            return int(ts.round)
+    def chunks_done(ts: TrainState) -> int:
+        return int(np.max(ts.chunk))
+
+    def trials_done(ts: TrainState) -> np.ndarray:
+        return np.asarray(ts.trials_done).reshape(-1)  # [R]
 
     if resume:
-        ts = restore_checkpoint(out, ts)
+        ts, robots = restore_checkpoint(out, ts, robots)
         if stacked:
-            log(f"resumed {n} runs at round {rounds_done(ts)}")
+            log(f"resumed {n} runs at chunk {chunks_done(ts)}")
         else:
-            log(f"resumed from round {int(ts.round)} ({int(ts.trials_done)} trials)")
+            log(f"resumed from chunk {int(ts.chunk)} ({int(ts.trials_done)} trials)")
     for folder, c in zip(folders, run_configs, strict=True):
         folder.mkdir(parents=True, exist_ok=True)
         (folder / CONFIG_FILE).write_text(json.dumps(c.to_json(), indent=2))
     managers = [checkpointer(folder) for folder in folders]
     stacked_manager = checkpointer(out) if stacked else None
-    rpc = config.rounds_per_call
     device = jax.devices()[0].platform
 
-    def save_checkpoints(ts: TrainState) -> None:
-        step = rounds_done(ts)
+    def save_checkpoints(ts: TrainState, robots: Robots) -> None:
+        step = chunks_done(ts)
         if stacked_manager is not None:
-            save_checkpoint(stacked_manager, ts, step=step)
+            save_checkpoint(stacked_manager, ts, robots, step=step)
         for i, mngr in enumerate(managers):
-            save_checkpoint(mngr, one(ts, i), step=step)
+            save_checkpoint(mngr, one(ts, i), one(robots, i), step=step)
 
     def evaluate(ts: TrainState, final: bool) -> None:
         t = time.perf_counter()
-        _, m = compiled(ts, greedy_t, False, True)
+        m = greedy_evaluation(trainer, ts, n if stacked else None)
         jax.block_until_ready(m)
         dt = time.perf_counter() - t
-        first = jax.tree.map(lambda x: x[:, 0] if stacked else x[0], m)  # the call's 1st round
-        decisions = np.asarray(m.decisions).sum(axis=-1)  # [R] or [], over the call's rounds
         for i, folder in enumerate(folders):
-            steps = config.physics_steps(one(decisions, i))
-            row = metrics_row("eval", one(ts, i), one(first, i), dt, steps)
+            row = metrics_row("eval", one(ts, i), one(m, i), dt, config)
             _append(folder, row)
         if not stacked:
             log(
@@ -286,63 +319,61 @@ def train(
                 f"reward {row['mean_reward']:.4f}, progress {row['mean_progress_m']:.2f} m"
             )
         if eval_fn is not None:
-            eval_fn(ts, first, final, dt)
+            eval_fn(ts, m, final, dt)
 
     with trainer.on_decision.calling(DecisionPrinter(group=n)):
         t0 = time.perf_counter()
-        compiled = compiled_rounds(trainer, n if stacked else None)
-        if stacked:
-            log(
-                f"compiled {n} runs × {config.num_envs} robots in "
-                f"{time.perf_counter() - t0:.1f} s ({device})"
-            )
-        else:
-            log(
-                f"compiled the training round in {time.perf_counter() - t0:.1f} s "
-                f"({config.num_envs} robots on {device})"
-            )
-        while rounds_done(ts) < config.rounds:
+        compiled = compiled_chunk(trainer, n if stacked else None)
+        what = f"{n} runs × {config.num_envs} robots" if stacked else f"{config.num_envs} robots"
+        log(
+            f"compiled the chunk of {config.decisions_per_chunk} decisions in "
+            f"{time.perf_counter() - t0:.1f} s ({what} on {device}, {config.schedule} schedule)"
+        )
+        while np.any(trials_done(ts) < config.trials):
+            training = trials_done(ts) < config.trials  # [R]: the runs still training
             t = time.perf_counter()
-            ts, m = compiled(ts, temperature, True, False)
+            new_ts, new_robots, m, _ = compiled(ts, robots, temperature, True, mode)
+            if stacked and not training.all():  # the runs that are done keep their state
+                pick = functools.partial(_pick, jnp.asarray(training))
+                new_ts = jax.tree.map(pick, new_ts, ts)
+                new_robots = jax.tree.map(pick, new_robots, robots)
+            ts, robots = new_ts, new_robots
             jax.block_until_ready(ts.weights)
             dt = time.perf_counter() - t
-            for r in range(rpc):
-                m_r = jax.tree.map(lambda x, r=r: x[:, r] if stacked else x[r], m)
-                rows = [
-                    metrics_row(
-                        "train",
-                        one(ts, i),
-                        one(m_r, i),
-                        dt / rpc,
-                        config.physics_steps(one(m_r, i).decisions),
-                    )
-                    for i in range(n)
-                ]
-                for folder, row in zip(folders, rows, strict=True):
+            rows = [
+                metrics_row("train", one(ts, i), one(m, i), dt, config) if training[i] else None
+                for i in range(n)
+            ]
+            for folder, row in zip(folders, rows, strict=True):
+                if row is not None:
                     _append(folder, row)
-                if progress_fn is not None:
-                    progress_fn(ts, rows, dt)
+            if progress_fn is not None:
+                progress_fn(ts, rows, dt)
+            done = chunks_done(ts)
             if stacked:
-                steps = config.physics_steps(np.asarray(m.decisions).sum())
+                live = [r for r in rows if r is not None]
+                steps = sum(r["physics_steps"] for r in live)
+                rates = [r["success_rate"] or 0.0 for r in live]
                 log(
-                    f"[round {rounds_done(ts)}/{config.rounds}] {n} runs | training "
-                    f"success {mean_sd([r['success_rate'] for r in rows])} | "
-                    f"{steps / dt / 1e6:.3f} M steps/s"
+                    f"[chunk {done}] {len(live)} of {n} runs training, trials "
+                    f"{int(trials_done(ts).min())}-{int(trials_done(ts).max())}/{config.trials} | "
+                    f"training success {mean_sd(rates)} | {steps / dt / 1e6:.3f} M steps/s"
                 )
             else:
                 row = rows[0]
+                rate = "-" if row["success_rate"] is None else f"{row['success_rate']:.1%}"
                 log(
-                    f"[round {int(ts.round)}/{config.rounds}] trials {int(ts.trials_done)} | "
-                    f"success {row['success_rate']:.1%} | reward {row['mean_reward']:.4f} | "
+                    f"[chunk {done}] trials {int(ts.trials_done)}/{config.trials} "
+                    f"(+{row['trials']}) | success {rate} | reward {row['mean_reward']:.4f} | "
                     f"α {row['alpha']:.4f} | {row['steps_per_s'] / 1e6:.3f} M steps/s | "
                     f"blow-ups {row['blowups']}"
                 )
             if not bool(jnp.all(jnp.isfinite(ts.weights))):
                 raise RuntimeError("the weights stopped being finite; this is a bug")
-            done = rounds_done(ts)
-            if done % config.checkpoint_every == 0 or done >= config.rounds:
-                save_checkpoints(ts)
-            if config.eval_every and done % config.eval_every == 0:
+            finished = not np.any(trials_done(ts) < config.trials)
+            if done % config.checkpoint_every == 0 or finished:
+                save_checkpoints(ts, robots)
+            if config.eval_every and done % config.eval_every == 0 and not finished:
                 evaluate(ts, final=False)
         evaluate(ts, final=True)
 
@@ -362,3 +393,8 @@ def train(
             f"outputs in {out}"
         )
     return ts
+
+
+def _pick(keep: jax.Array, new: jax.Array, old: jax.Array) -> jax.Array:
+    """Per run, ``new`` where ``keep`` ``[R]`` else ``old``."""
+    return jnp.where(keep.reshape(keep.shape + (1,) * (new.ndim - 1)), new, old)

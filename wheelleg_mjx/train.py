@@ -1,7 +1,7 @@
 """``python -m wheelleg_mjx.train``: the command line of one training run.
 
 Maps the flags onto a :class:`wheelleg_mjx.rollout.TrainConfig` and runs
-:func:`wheelleg_mjx.runner.train`: the jitted round of parallel trials is
+:func:`wheelleg_mjx.runner.train`: the jitted chunk of flowing trials is
 :mod:`wheelleg_mjx.rollout`'s, the loop, metrics and checkpoints :mod:`wheelleg_mjx.runner`'s.
 """
 
@@ -23,7 +23,7 @@ from wheelleg_mjx.cli import (
     env_config_from_flags,
     learner_flags_error,
 )
-from wheelleg_mjx.rollout import TrainConfig
+from wheelleg_mjx.rollout import SCHEDULES, TrainConfig
 from wheelleg_mjx.runner import CHECKPOINT_DIR, CONFIG_FILE, METRICS_FILE, UsageError, train
 
 __all__ = [
@@ -55,14 +55,15 @@ def parser() -> argparse.ArgumentParser:
         "--num-envs",
         type=int,
         default=d.num_envs,
-        help=f"robots simulated in parallel, one trial each per round (default {d.num_envs})",
+        help=f"robots simulated in parallel, each starting its next trial as soon as one "
+        f"ends (default {d.num_envs})",
     )
     p.add_argument(
         "--trials",
         type=int,
         default=d.trials,
-        help=f"training trials in all; rounded up to whole rounds "
-        f"(default {d.trials}, as in the paper)",
+        help=f"completed training trials; the run stops after the chunk in which the count "
+        f"reaches it (default {d.trials}, as in the paper)",
     )
     p.add_argument("--seed", type=int, default=d.seed, help="PRNG seed (default 0)")
     p.add_argument(
@@ -88,16 +89,24 @@ def parser() -> argparse.ArgumentParser:
         help=f"step yaw drawn in [0, YAW_MAX] degrees (default {d.env.yaw_max})",
     )
     p.add_argument(
-        "--rounds-per-call",
+        "--chunk-decisions",
         type=int,
-        default=d.rounds_per_call,
-        help="rounds scanned inside one jitted call (default 1: report each round)",
+        default=d.chunk_decisions,
+        help="300 ms decisions per jitted call, each call reported and checkpointed "
+        "(default 0: those of one full trial, 200 at 60 s)",
+    )
+    p.add_argument(
+        "--schedule",
+        choices=SCHEDULES,
+        default=d.schedule,
+        help="flow: a robot starts its next trial at the decision after its trial ends "
+        "(default); rounds: ended robots wait until every robot's trial has ended",
     )
     p.add_argument(
         "--eval-every",
         type=int,
         default=0,
-        help="rounds between greedy evaluations (default 0: only at the end)",
+        help="chunks between greedy evaluations (default 0: only at the end)",
     )
     add_set_flag(p)
     return p
@@ -106,15 +115,15 @@ def parser() -> argparse.ArgumentParser:
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The run's config from the flags; UsageError on a bad value."""
     d = TrainConfig()
-    for flag, value in (
-        ("--num-envs", args.num_envs),
-        ("--trials", args.trials),
-        ("--rounds-per-call", args.rounds_per_call),
-    ):
+    for flag, value in (("--num-envs", args.num_envs), ("--trials", args.trials)):
         if value <= 0:
             raise UsageError(f"{flag} must be a positive integer, got {value}")
-    if args.eval_every < 0:
-        raise UsageError(f"--eval-every must be >= 0, got {args.eval_every}")
+    for flag, value in (
+        ("--eval-every", args.eval_every),
+        ("--chunk-decisions", args.chunk_decisions),
+    ):
+        if value < 0:
+            raise UsageError(f"{flag} must be >= 0, got {value}")
     if not (math.isfinite(args.yaw_max) and 0 <= args.yaw_max <= 90):
         raise UsageError(f"--yaw-max must lie in [0, 90] degrees, got {args.yaw_max}")
     if (problem := learner_flags_error(args)) is not None:
@@ -126,7 +135,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             num_envs=args.num_envs,
             trials=args.trials,
             seed=args.seed,
-            rounds_per_call=args.rounds_per_call,
+            chunk_decisions=args.chunk_decisions,
+            schedule=args.schedule,
             eval_every=args.eval_every,
         )
     except ValueError as e:  # a value the config dataclasses refuse
