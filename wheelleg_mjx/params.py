@@ -399,7 +399,8 @@ class LearnerParams:
         "tried where the regular mode has been found to stall, the prior the paper's rule "
         "'any other action only when the robot is likely to be blocked' states. 'zero': every "
         "Q-value starts at 0. 'regular' (an option): action 1 as in 'flat', the crossing "
-        "actions at 0, the return of a robot that makes no progress. Measured 2026-12-17 with the serial learner (C MuJoCo, eq. (6) "
+        "actions at 0, the return of a robot that makes no progress. Measured 2026-12-17 "
+        "with the serial learner (C MuJoCo, eq. (6) "
         "at t = 0.01, 500 trials of 40 s; docs/calibration.md), both with failure_value 0, "
         "seeds 0-3: the greedy policies crossed 42 of the paper's 56 cases with 'flat', 24 "
         "with 'zero' (benchmarks/results/serial-cpu-2026-12-17/)",

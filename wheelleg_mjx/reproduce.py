@@ -6,7 +6,8 @@ independent training run of :mod:`wheelleg_mjx.train` (its own weights, α sched
 and ``--num-envs`` robots); the runs are stacked and the trainer's jitted chunk of flowing
 trials is ``vmap``-ped over them, so R runs of B robots cost one batch of R·B robots. The run
 (t, seed) is the same computation as ``python -m wheelleg_mjx.train --temperature t --seed
-seed`` with the same other flags (tested). Every temperature gets the same seeds, so temperatures compare paired.
+seed`` with the same other flags (tested). Every temperature gets the same seeds, so
+temperatures compare paired.
 
 After the training (and every ``--eval-every`` chunks), every run's greedy policy (t = 0,
 no learning) runs on the training track and on its mirror image, with the step turned to B
