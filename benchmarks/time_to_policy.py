@@ -2,10 +2,11 @@
 
 For each batch size (``--sizes``) and seed, on whatever machine runs it:
 
-1. build and compile the training round and a greedy evaluation round (compile time counted:
+1. build and compile the training chunk and the greedy evaluation's (compile time counted:
    a user waits for it);
-2. train round after round; after each, run the greedy policy (t = 0, no learning) at
-   ``--eval-yaws`` evenly spaced step yaws in [0, yaw_max] of the training track;
+2. train chunk after chunk (flowing trials, a chunk as long as one full trial); after each,
+   run the greedy policy (t = 0, no learning) at ``--eval-yaws`` evenly spaced step yaws in
+   [0, yaw_max] of the training track;
 3. stop when the greedy success reaches ``--target`` (default 0.9) or after ``--max-trials``.
 
 The figure is the wall time to the first evaluation that meets the target, compile and the
@@ -57,42 +58,40 @@ PAPER_MINUTES = 50  # "500 trials ... approximately 50 minutes of computation us
 
 @dataclasses.dataclass
 class Programs:
-    """The compiled training round at one batch size and the greedy evaluation round."""
+    """The compiled training chunk at one batch size and the greedy evaluation's trainer."""
 
     train: R.Trainer
-    train_round: object
-    evaluate_round: object
+    train_chunk: object
+    evaluator: R.Trainer
     compile_s: float
 
 
 def compile_programs(env: E.EnvConfig, num_envs: int, eval_yaws: int, trials: int) -> Programs:
-    """Both rounds, compiled; one program serves both when the sizes agree."""
+    """Both programs, compiled; one serves both when the sizes agree."""
     t = time.perf_counter()
     trainer = R.make_trainer(R.TrainConfig(env=env, num_envs=num_envs, trials=trials))
-    train_round = R.compiled_rounds(trainer)
-    evaluate_round = train_round
-    if eval_yaws != num_envs:
-        evaluator = R.make_trainer(R.TrainConfig(env=env, num_envs=eval_yaws, trials=eval_yaws))
-        evaluate_round = R.compiled_rounds(evaluator)
-    return Programs(trainer, train_round, evaluate_round, time.perf_counter() - t)
+    train_chunk = R.compiled_chunk(trainer)
+    evaluator = R.make_trainer(R.TrainConfig(env=env, num_envs=eval_yaws, trials=eval_yaws))
+    R.compiled_chunk(evaluator)
+    return Programs(trainer, train_chunk, evaluator, time.perf_counter() - t)
 
 
 def greedy_success(programs: Programs, ts: R.TrainState) -> float:
-    """Greedy success rate at the evaluation round's evenly spaced yaws."""
-    _, m = programs.evaluate_round(ts, jnp.float32(0.0), False, True)
-    outcomes = np.asarray(m.outcomes[0])
-    return float(outcomes[E.SUCCESS]) / float(np.asarray(m.trials[0]))
+    """Greedy success rate at the evaluation's evenly spaced yaws."""
+    m = R.greedy_evaluation(programs.evaluator, ts)
+    return float(np.asarray(m.outcomes)[E.SUCCESS]) / float(np.asarray(m.trials))
 
 
 def time_one_seed(programs: Programs, env: E.EnvConfig, seed: int, args) -> dict:
     """Train one seed until the greedy policy meets the target; the wall-time record."""
     ts = R.init_train_state(programs.train, seed)
+    robots = R.waiting_robots(programs.train)
     temperature = jnp.float32(env.learner.temperature)
     t0 = time.perf_counter()
     evals = []
     reached = None
     while int(ts.trials_done) < args.max_trials:
-        ts, _ = programs.train_round(ts, temperature, True, False)
+        ts, robots, _, _ = programs.train_chunk(ts, robots, temperature, True, jnp.int32(R.FLOW))
         success = greedy_success(programs, ts)
         elapsed = time.perf_counter() - t0
         evals.append({"trials": int(ts.trials_done), "seconds": elapsed, "greedy": success})
@@ -139,7 +138,7 @@ def bench_serial(env: E.EnvConfig, trials: int, eval_yaws: int, trials_needed) -
         per_trial = (time.perf_counter() - t) / trials
     row = {"compile_s": compile_s, "timed_trials": trials, "seconds_per_trial": per_trial}
     if trials_needed is not None:
-        # each evaluation after a round of the parallel run becomes eval_yaws serial trials
+        # each evaluation after a chunk of the parallel run becomes eval_yaws serial trials
         row["projected_seconds_to_policy"] = compile_s + per_trial * (trials_needed + eval_yaws)
     return row
 
@@ -150,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--sizes",
         default=None,
-        help="comma-separated robots per round (default 256,1024,4096; 2 with --quick)",
+        help="comma-separated robots in parallel (default 256,1024,4096; 2 with --quick)",
     )
     p.add_argument("--seeds", type=int, default=4, help="seeds per size (default 4)")
     p.add_argument(

@@ -11,7 +11,7 @@ from wheelleg_mjx import configure_jax
 
 configure_jax()
 
-# These modules train with test_train.CONFIG: rollout.make_trainer caches its compiled round by
+# These modules train with test_train.CONFIG: rollout.make_trainer caches its compiled chunk by
 # config, so the three run in one worker and compile it once.
 SHARED_TRAINER = ("test_reproduce.py", "test_train.py", "test_time_to_policy.py")
 # The modules that compile the most, in order: they start first, so that the workers finish

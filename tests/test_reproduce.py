@@ -21,7 +21,7 @@ RUNS = R.make_runs([CONFIG.env.learner.temperature, OTHER_T], CONFIG.seed, 2)
 
 @pytest.fixture(scope="module")
 def reproduction(tmp_path_factory):
-    """Two temperatures × two seeds of CONFIG's two rounds, uninterrupted."""
+    """Two temperatures × two seeds of CONFIG's two chunks, uninterrupted."""
     out = tmp_path_factory.mktemp("repro")
     results = R.reproduce(CONFIG, RUNS, out, log=lambda *_: None)
     return out, results
@@ -53,13 +53,13 @@ def test_each_run_is_the_single_trainer_run(reproduction, tmp_path):
     np.testing.assert_allclose(weights[-1], np.asarray(alone.weights), rtol=1e-4, atol=1e-6)
     rows = [json.loads(x) for x in (tmp_path / T.METRICS_FILE).read_text().splitlines()]
     train_rows = [r for r in rows if r["kind"] == "train"]
-    assert len(results["rounds"]) == len(train_rows) == 2
-    for mine, theirs in zip(results["rounds"], train_rows, strict=True):
+    assert len(results["chunks"]) == len(train_rows) == 2
+    for mine, theirs in zip(results["chunks"], train_rows, strict=True):
         last = mine["per_run"][-1]
         for key in ("trials_done", "outcomes", "updates", "action_usage"):
             assert last[key] == theirs[key], key
         assert last["mean_reward"] == pytest.approx(theirs["mean_reward"], rel=1e-4, abs=1e-7)
-    # The greedy evaluation: the trainer's evaluation round, one outcome per yaw and run.
+    # The greedy evaluation: the trainer's, one outcome per yaw and run.
     g = results["greedy"]
     assert g["yaws"] == pytest.approx(list(np.linspace(0, CONFIG.env.yaw_max, CONFIG.num_envs)))
     assert g["trials_done_per_run"] == [4] * len(RUNS)
@@ -77,7 +77,7 @@ def test_each_run_is_the_single_trainer_run(reproduction, tmp_path):
         run_rows = [json.loads(x) for x in (folder / T.METRICS_FILE).read_text().splitlines()]
         assert [x["kind"] for x in run_rows] == ["train", "train", "eval"]
         assert [x for x in run_rows if x["kind"] == "train"] == [
-            rnd["per_run"][i] for rnd in results["rounds"]
+            rnd["per_run"][i] for rnd in results["chunks"]
         ]
         assert run_rows[-1]["outcomes"] == g["outcomes_per_run"][i]
 
@@ -86,10 +86,10 @@ def test_resume_equals_uninterrupted(reproduction, tmp_path):
     out, results = reproduction
     R.reproduce(dataclasses.replace(CONFIG, trials=2), RUNS, tmp_path, log=lambda *_: None)
     first = json.loads((tmp_path / R.RESULTS_FILE).read_text())
-    assert len(first["rounds"]) == 1
+    assert len(first["chunks"]) == 1
     resumed = R.reproduce(CONFIG, RUNS, tmp_path, resume=True, log=lambda *_: None)
     np.testing.assert_array_equal(np.load(tmp_path / "weights.npy"), np.load(out / "weights.npy"))
-    assert len(resumed["rounds"]) == 2
+    assert len(resumed["chunks"]) == 2
     assert resumed["greedy"]["outcomes_per_run"] == results["greedy"]["outcomes_per_run"]
 
 
@@ -133,41 +133,47 @@ def test_cli_rejects_bad_input_in_one_line(args, message):
 def test_progress_prints_one_line_per_report_for_all_runs(capsys):
     # Under the vmap over runs the callback runs once per run; one line sums their robots.
     progress = runner.DecisionPrinter(interval=0.0, group=2)
-    for k, running in ((10, 3), (10, 4), (20, 1), (20, 0)):
-        progress(k, 200, running)
-    runner.DecisionPrinter(interval=0.0)(30, 200, 5)  # a single run
+    for k, running, trials in ((10, 3, 5), (10, 4, 6), (20, 1, 7), (20, 0, 8)):
+        progress(k, 200, running, trials)
+    runner.DecisionPrinter(interval=0.0)(30, 200, 5, 9)  # a single run
     assert capsys.readouterr().err.splitlines() == [
-        "  ... decision 10/200 of the round, 7 robots still running",
-        "  ... decision 20/200 of the round, 1 robots still running",
-        "  ... decision 30/200 of the round, 5 robots still running",
+        "  ... decision 10/200 of the chunk, 7 robots running, 11 trials completed",
+        "  ... decision 20/200 of the chunk, 1 robots running, 15 trials completed",
+        "  ... decision 30/200 of the chunk, 5 robots running, 9 trials completed",
     ]
 
 
-def test_progress_is_rate_limited_but_shows_each_rounds_first_and_last_decision(capsys):
+def test_progress_is_rate_limited_but_shows_each_chunks_first_and_last_decision(capsys):
     progress = runner.DecisionPrinter(interval=3600.0)
-    for k in (1, 2, 3, 200, 1, 2, 200):  # two rounds of 200 decisions
-        progress(k, 200, 4)
+    for k in (1, 2, 3, 200, 1, 2, 200):  # two chunks of 200 decisions
+        progress(k, 200, 4, 0)
     lines = capsys.readouterr().err.splitlines()
     assert [line.split()[2] for line in lines] == ["1/200", "200/200", "1/200", "200/200"]
 
 
 def test_learning_curve_by_hand(tmp_path):
-    """Mean and spread over seeds of the training success, per temperature; the PNG is drawn."""
+    """Mean and spread over seeds of the training success, per temperature; the PNG is drawn.
+    A run without a row (it had completed its trials) is left out of that chunk's mean."""
     runs = [{"temperature": t, "seed": k} for t in (0.01, 0.003) for k in (0, 1)]
-    rates = [(0.0, 0.2, 0.0, 0.0), (0.4, 0.6, 0.1, 0.3)]  # rounds × runs
-    rounds = [
-        {"per_run": [{"success_rate": r, "trials_done": 256 * (i + 1)} for r in row]}
+    rates = [(0.0, 0.2, 0.0, 0.0), (0.4, 0.6, 0.1, 0.3), (None, 0.8, 0.5, 0.5)]  # chunks × runs
+    chunks = [
+        {
+            "per_run": [
+                None if r is None else {"success_rate": r, "trials_done": 256 * (i + 1)}
+                for r in row
+            ]
+        }
         for i, row in enumerate(rates)
     ]
-    results = {"runs": runs, "rounds": rounds,
+    results = {"runs": runs, "chunks": chunks,
                "greedy": {"success_rate_both_sides_per_run": [0.5, 0.7, 0.0, 0.2]}}  # fmt: skip
     c = R.learning_curve(results)
     assert list(c) == [0.01, 0.003]
-    np.testing.assert_allclose(c[0.01]["trials"], [256, 512])
-    np.testing.assert_allclose(c[0.01]["mean"], [0.1, 0.5])
-    np.testing.assert_allclose(c[0.01]["sd"], [0.1, 0.1])
-    np.testing.assert_allclose(c[0.003]["mean"], [0.0, 0.2])
-    np.testing.assert_allclose(c[0.003]["runs"], [[0.0, 0.1], [0.0, 0.3]])
+    np.testing.assert_allclose(c[0.01]["trials"], [256, 512, 768])
+    np.testing.assert_allclose(c[0.01]["mean"], [0.1, 0.5, 0.8])
+    np.testing.assert_allclose(c[0.01]["sd"], [0.1, 0.1, 0.0])
+    np.testing.assert_allclose(c[0.003]["mean"], [0.0, 0.2, 0.5])
+    np.testing.assert_allclose(c[0.003]["runs"], [[0.0, 0.1, 0.5], [0.0, 0.3, 0.5]])
     pytest.importorskip("matplotlib", reason="the plot needs matplotlib (extra 'plot')")
     png = tmp_path / R.CURVE_FILE
     assert R.plot_learning_curve(results, png)

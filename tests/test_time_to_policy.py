@@ -31,7 +31,7 @@ def test_summary_counts_only_the_seeds_that_reached_the_target(ttp):
     assert none["median_s"] is None and none["seeds_reached"] == 0
 
 
-def test_quick_run_evaluates_after_every_round(ttp, tmp_path, capsys):
+def test_quick_run_evaluates_after_every_chunk(ttp, tmp_path, capsys):
     out = tmp_path / "ttp.json"
     assert ttp.main(["--quick", "--serial-trials", "1", "--out", str(out)]) == 0
     r = json.loads(out.read_text())
@@ -39,7 +39,8 @@ def test_quick_run_evaluates_after_every_round(ttp, tmp_path, capsys):
     (size,) = r["sizes"]
     assert size["num_envs"] == 2 and size["compile_s"] > 0
     (run,) = size["runs"]
-    # 4 trials at 2 robots per round: two rounds, each followed by a greedy evaluation
+    # 4 trials of 2 robots whose trials end together: two chunks, each followed by a greedy
+    # evaluation
     assert [e["trials"] for e in run["evaluations"]] == [2, 4]
     seconds = [e["seconds"] for e in run["evaluations"]]
     assert 0 < seconds[0] < seconds[1]

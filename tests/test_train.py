@@ -1,4 +1,5 @@
-"""The trainer: a tiny CPU run, resume equals uninterrupted, blow-up isolation, the CLI."""
+"""The trainer: a tiny CPU run, trials that flow, resume equals uninterrupted, blow-up
+isolation, the CLI."""
 
 from __future__ import annotations
 
@@ -19,16 +20,18 @@ import numpy as np
 import pytest
 
 from wheelleg_mjx import env as E
-from wheelleg_mjx import rollout
+from wheelleg_mjx import rollout, runner
 from wheelleg_mjx import train as T
 from wheelleg_mjx.model import scenes
 from wheelleg_mjx.policy import load_policy
 from wheelleg_mjx.serial import SerialTrainer
 
 # Three 300 ms decisions per trial, two robots: the smallest run that exercises learning.
+# A chunk is one trial's decisions (the default): each chunk completes both robots' trials.
 LEARNER = dataclasses.replace(E.EnvConfig().learner, max_trial_time=0.9)
 ENV = dataclasses.replace(E.EnvConfig(), learner=LEARNER)
 CONFIG = T.TrainConfig(env=ENV, num_envs=2, trials=4, seed=3)
+ONCE, FLOW, ROUNDS = (jnp.int32(m) for m in (rollout.ONCE, rollout.FLOW, rollout.ROUNDS))
 
 
 def run_cli(
@@ -76,15 +79,36 @@ def assert_one_line_error(r: subprocess.CompletedProcess, message: str) -> None:
 
 @pytest.fixture(scope="module")
 def full_run(tmp_path_factory):
-    """Two rounds of two robots, uninterrupted."""
+    """Two chunks of two robots, uninterrupted."""
     out = tmp_path_factory.mktemp("full")
     ts = T.train(CONFIG, out, log=lambda *_: None)
     return out, ts
 
 
+@pytest.fixture(scope="module")
+def compiled():
+    """The chunk program of CONFIG, the one full_run trains with."""
+    return rollout.compiled_chunk(rollout.make_trainer(CONFIG))
+
+
+def at_home(compiled, yaws, seed: int = 0):
+    """Two robots at the home pose before steps of ``yaws``, running, learning from the first
+    decision on; and a learner whose weights every update changes. The home states are made
+    by the chunk program itself: a greedy trial leaves each robot parked at its home."""
+    trainer = rollout.make_trainer(CONFIG)
+    ts = rollout.init_train_state(trainer, seed)
+    ts = ts._replace(weights=jnp.full_like(ts.weights, 0.01))
+    robots = rollout.waiting_robots(trainer, jnp.asarray(yaws, jnp.float32))
+    _, robots, _, _ = compiled(ts, robots, jnp.float32(0.0), False, ONCE)
+    states = robots.states
+    assert np.all(np.asarray(states.outcome) == E.TIMEOUT) and np.all(np.asarray(states.time) == 0)
+    states = states._replace(outcome=jnp.zeros(2, jnp.int32), learning=jnp.ones(2, bool))
+    return ts, robots._replace(states=states)
+
+
 def test_tiny_run_learns_and_writes_every_output(full_run):
     out, ts = full_run
-    assert int(ts.trials_done) == 4 and int(ts.round) == 2
+    assert int(ts.trials_done) == 4 and int(ts.chunk) == 2
     w = np.asarray(ts.weights)
     assert np.all(np.isfinite(w)) and np.abs(w).max() > 0, "the weights never changed"
     config = json.loads((out / T.CONFIG_FILE).read_text())
@@ -93,6 +117,8 @@ def test_tiny_run_learns_and_writes_every_output(full_run):
     assert [r["kind"] for r in rows] == ["train", "train", "eval"]
     for key in ("trials", "successes", "mean_reward", "alpha", "action_usage", "steps_per_s"):
         assert key in rows[0]
+    assert [r["trials"] for r in rows] == [2, 2, 2] and [r["chunk"] for r in rows] == [1, 2, 2]
+    assert rows[0]["running_steps"] == rows[0]["physics_steps"] == 2 * 3 * 300
     assert len(rows[0]["action_usage"]) == 7
     assert rows[1]["alpha"] == pytest.approx(0.5 * 0.997**4, rel=1e-5)
     assert (out / T.CHECKPOINT_DIR).is_dir()
@@ -101,45 +127,64 @@ def test_tiny_run_learns_and_writes_every_output(full_run):
 
 
 def test_resume_equals_uninterrupted(full_run, tmp_path):
-    _, uninterrupted = full_run
+    """Two chunks, or one chunk and, resumed from its checkpoint, a second one: the same
+    learner and the same robots, bit for bit."""
+    out, uninterrupted = full_run
     half = dataclasses.replace(CONFIG, trials=2)
     T.train(half, tmp_path, log=lambda *_: None)
     resumed = T.train(CONFIG, tmp_path, resume=True, log=lambda *_: None)
-    assert int(resumed.round) == 2
-    for field in ("weights", "trials_done", "key"):
+    assert int(resumed.chunk) == 2
+    for field in ("weights", "trials_done", "key", "opt_state"):
+        for a, b in zip(
+            jax.tree.leaves(getattr(resumed, field)),
+            jax.tree.leaves(getattr(uninterrupted, field)),
+            strict=True,
+        ):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=field)
+    trainer = rollout.make_trainer(CONFIG)
+    template = rollout.init_train_state(trainer, 0), rollout.waiting_robots(trainer)
+    _, robots = runner.restore_checkpoint(tmp_path, *template)
+    _, robots_ref = runner.restore_checkpoint(out, *template)
+    assert np.all(np.asarray(robots.states.outcome) != rollout.NOT_STARTED)
+    for (path, a), b in zip(
+        jax.tree_util.tree_leaves_with_path(robots), jax.tree.leaves(robots_ref), strict=True
+    ):
         np.testing.assert_array_equal(
-            np.asarray(getattr(resumed, field)),
-            np.asarray(getattr(uninterrupted, field)),
-            err_msg=field,
+            np.asarray(a), np.asarray(b), err_msg=jax.tree_util.keystr(path)
         )
 
 
-def test_the_runner_trains_what_the_core_computes(full_run):
-    """train() is the compiled rounds of the core, run from init_train_state: bit for bit."""
+def test_the_runner_trains_what_the_core_computes(full_run, compiled):
+    """train() is the compiled chunks of the core, run from init_train_state and robots
+    waiting for their first trial, until the trials are done: bit for bit."""
     _, ts = full_run
     trainer = rollout.make_trainer(CONFIG)
-    compiled = rollout.compiled_rounds(trainer)
     ref = rollout.init_train_state(trainer, CONFIG.seed)
-    for _ in range(CONFIG.rounds):
-        ref, _ = compiled(ref, jnp.float32(CONFIG.env.learner.temperature), True, False)
-    for field in ("weights", "trials_done", "key", "round"):
+    robots = rollout.waiting_robots(trainer)
+    t = jnp.float32(CONFIG.env.learner.temperature)
+    while int(ref.trials_done) < CONFIG.trials:
+        ref, robots, _, _ = compiled(ref, robots, t, True, FLOW)
+    for field in ("weights", "trials_done", "key", "chunk"):
         np.testing.assert_array_equal(
             np.asarray(getattr(ts, field)), np.asarray(getattr(ref, field)), err_msg=field
         )
 
 
 def test_programs_are_cached_by_value_and_the_temperature_is_an_argument():
-    """Configs that differ only in their temperature, seed or length share one program; another
-    shape gets another one (no identity of a freed object can bring back a stale program)."""
+    """Configs that differ only in their temperature, seed, length or schedule share one
+    program; another shape gets another one (no identity of a freed object can bring back a
+    stale program)."""
     learner = dataclasses.replace(LEARNER, temperature=0.05)
     other = dataclasses.replace(
-        CONFIG, seed=9, trials=100, env=dataclasses.replace(ENV, learner=learner)
+        CONFIG, seed=9, trials=100, schedule="rounds", env=dataclasses.replace(ENV, learner=learner)
     )
     a, b = rollout.make_trainer(CONFIG), rollout.make_trainer(other)
-    assert a.run_rounds is b.run_rounds and a.config == CONFIG and b.config == other
-    assert rollout.make_trainer(dataclasses.replace(CONFIG, num_envs=3)).run_rounds is not (
-        a.run_rounds
-    )
+    assert a.run_chunk is b.run_chunk and a.config == CONFIG and b.config == other
+    explicit = dataclasses.replace(CONFIG, chunk_decisions=CONFIG.env.decisions_per_trial)
+    assert rollout.make_trainer(explicit).run_chunk is a.run_chunk
+    for shape in (dict(num_envs=3), dict(chunk_decisions=4)):
+        c = rollout.make_trainer(dataclasses.replace(CONFIG, **shape))
+        assert c.run_chunk is not a.run_chunk, shape
 
 
 def test_importing_the_package_leaves_jax_alone_and_prints_nothing():
@@ -157,75 +202,112 @@ def test_importing_the_package_leaves_jax_alone_and_prints_nothing():
     assert "warp" not in r.stdout + r.stderr, r.stdout + r.stderr
 
 
-def test_a_blown_up_robot_does_not_poison_the_shared_weights():
+def test_a_blown_up_robot_does_not_poison_the_shared_weights(compiled):
     """NaN in one robot: its trial fails, its increments are masked, the others are untouched.
 
     The learning rule (CONFIG's "mean") only sees the decision's Transition; that an invalid
-    NaN transition changes neither rule's update is test_nrbf's, without physics."""
-    trainer = rollout.make_trainer(CONFIG)
-    ts = rollout.init_train_state(trainer, 0)
-    ts = ts._replace(weights=jnp.full_like(ts.weights, 0.01))
-    states = trainer.reset(jnp.array([2.0, 9.0]))
-    states = states._replace(learning=jnp.ones(2, bool))  # learn from the first decision on
+    NaN transition changes neither rule's update is test_nrbf's, without physics. The robots
+    run one trial each (the ONCE mode), so that robot 0 does not start another."""
+    ts, robots = at_home(compiled, [2.0, 9.0])
+    states = robots.states
     qvel = states.data.qvel
     poisoned = states._replace(data=states.data.replace(qvel=qvel.at[0].set(jnp.nan)))
     # The clean reference: robot 0 takes no part (its trial counts as already over).
     parked = states._replace(outcome=states.outcome.at[0].set(E.TIMEOUT))
     t = jnp.float32(0.01)
-    ts_bad, st_bad, m_bad = trainer.rollout(ts, poisoned, t, True, False)
-    ts_ref, st_ref, _ = trainer.rollout(ts, parked, t, True, False)
+    ts_bad, st_bad, m_bad, _ = compiled(ts, robots._replace(states=poisoned), t, True, ONCE)
+    ts_ref, st_ref, m_ref, _ = compiled(ts, robots._replace(states=parked), t, True, ONCE)
     assert np.all(np.isfinite(np.asarray(ts_bad.weights)))
     assert int(m_bad.outcomes[E.BLOWUP]) == 1
-    assert int(st_bad.outcome[0]) == E.BLOWUP
+    assert int(st_bad.states.outcome[0]) == E.BLOWUP
     # Robot 1 changes the weights the same way in both runs; the only difference is that the
     # blown-up trial counts as a completed trial, so later steps use α·0.997 (a 0.3% change).
     inc_bad = np.asarray(ts_bad.weights - ts.weights)
     inc_ref = np.asarray(ts_ref.weights - ts.weights)
     assert np.abs(inc_ref).max() > 0
     np.testing.assert_allclose(inc_bad, inc_ref, rtol=4e-3, atol=1e-9)
-    np.testing.assert_array_equal(
-        np.asarray(st_bad.data.qpos[1]), np.asarray(st_ref.data.qpos[1]), err_msg="qpos"
+    # Robot 1's trial is the same one: as far, as rewarded (robot 0 adds no progress).
+    assert float(m_bad.progress_sum) == float(m_ref.progress_sum) > 0
+    assert float(m_bad.reward_sum) == float(m_ref.reward_sum)
+    assert int(m_bad.updates) == int(m_ref.updates) > 0, "robot 1 never updated the weights"
+
+
+def alpha(k) -> np.ndarray:
+    return np.float32(LEARNER.alpha0) * np.float32(LEARNER.alpha_decay) ** np.asarray(k)
+
+
+def test_an_ended_robot_starts_its_next_trial_at_the_next_decision(compiled):
+    """Robot 0 leaves the corridor in the first decision: it starts a new trial at the second,
+    from home, before a newly drawn yaw; robot 1 times out after the third and starts its next
+    at the next chunk's first. α of every update is α(trials completed before it), exactly."""
+    ts, robots = at_home(compiled, [2.0, 9.0])
+    qpos = robots.states.data.qpos.at[0, 1].set(0.7)  # beyond the 0.5 m corridor
+    robots = robots._replace(
+        states=robots.states._replace(data=robots.states.data.replace(qpos=qpos))
     )
-    assert int(m_bad.updates) > 0, "robot 1 never updated the weights"
-
-
-def test_a_round_stops_once_every_robot_has_ended():
-    """Both robots leave the corridor in the first decision: the round stops after it, with
-    the state, the learner and the metrics of the round that runs all its decisions."""
-    trainer = rollout.make_trainer(CONFIG)
-    ts = rollout.init_train_state(trainer, 0)
-    ts = ts._replace(weights=jnp.full_like(ts.weights, 0.01))
-    states = trainer.reset(jnp.array([2.0, 9.0]))
-    qpos = states.data.qpos.at[:, 1].set(jnp.array([0.7, -0.7]))  # beyond the 0.5 m corridor
-    states = states._replace(data=states.data.replace(qpos=qpos), learning=jnp.ones(2, bool))
     t = jnp.float32(0.01)
-    # fixed_length passed, traced: one program for this module's calls of rollout
-    early = trainer.rollout(ts, states, t, True, False)
-    full = trainer.rollout(ts, states, t, True, True)  # fixed_length: the same program
-    assert int(early[2].decisions) == 1
-    assert int(full[2].decisions) == CONFIG.env.decisions_per_trial == 3
-    assert int(early[2].outcomes[E.LATERAL]) == 2 and int(early[2].updates) == 2
-    assert np.abs(np.asarray(early[0].weights - ts.weights)).max() > 0, "no update happened"
-    strip = lambda r: (r[0], r[1], r[2]._replace(decisions=0))  # noqa: E731
-    for path, a, b in zip(
-        [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_leaves_with_path(strip(full))],
-        jax.tree.leaves(strip(early)),
-        jax.tree.leaves(strip(full)),
-        strict=True,
-    ):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=path)
+    ts1, r1, m1, trace1 = compiled(ts, robots, t, True, FLOW)
+    assert np.asarray(trace1.trials_done).tolist() == [0, 1, 1]
+    assert np.asarray(trace1.running).tolist() == [2, 2, 2]
+    np.testing.assert_array_equal(np.asarray(trace1.alpha), alpha([0, 1, 1]))
+    lr = float(ts1.opt_state.hyperparams["learning_rate"])  # the last update's
+    assert lr == pytest.approx(float(alpha(1)), rel=1e-6)
+    assert float(m1.alpha) == pytest.approx(float(alpha(2)), rel=1e-6)
+    assert int(ts1.trials_done) == int(m1.trials) == 2
+    assert int(m1.outcomes[E.LATERAL]) == 1 and int(m1.outcomes[E.TIMEOUT]) == 1
+    assert np.asarray(m1.final_outcomes).tolist() == [E.LATERAL, E.TIMEOUT]
+    s = r1.states
+    assert int(s.outcome[0]) == E.RUNNING and float(s.time[0]) == pytest.approx(0.6)
+    assert float(s.yaw[0]) != 2.0 and 0.0 <= float(s.yaw[0]) <= CONFIG.env.yaw_max
+    assert abs(float(s.data.qpos[0, 1])) < 0.1, "the new trial starts in the corridor"
+    assert int(s.outcome[1]) == E.TIMEOUT and float(s.yaw[1]) == 9.0  # waits, parked at home
+    # Robot 1 learns in its 3 decisions, robot 0 in its first and, once it has reached the
+    # start speed again, in its new trial.
+    assert int(m1.running) == 6 and int(m1.updates) >= 4
+    # The next chunk: robot 1 starts at its first decision, robot 0 times out at it.
+    ts2, r2, m2, trace2 = compiled(ts1, r1, t, True, FLOW)
+    assert np.asarray(trace2.trials_done).tolist() == [2, 3, 3]
+    np.testing.assert_array_equal(np.asarray(trace2.alpha), alpha([2, 3, 3]))
+    assert int(ts2.trials_done) == 4 and float(r2.states.yaw[1]) not in (9.0, float(s.yaw[0]))
+    assert int(r2.states.outcome[0]) == E.RUNNING and float(r2.states.time[0]) == pytest.approx(0.6)
 
 
-def test_serial_c_mujoco_trainer_learns_like_the_mjx_trainer():
+def test_rounds_wait_for_the_last_robot_and_the_evaluation_stops_at_it(compiled):
+    """In the rounds schedule an ended robot waits until every trial has ended; the greedy
+    evaluation (ONCE) skips the decisions after the last robot has ended."""
+    ts, robots = at_home(compiled, [2.0, 9.0])
+    qpos = robots.states.data.qpos.at[0, 1].set(0.7)
+    robots = robots._replace(
+        states=robots.states._replace(data=robots.states.data.replace(qpos=qpos))
+    )
+    t = jnp.float32(0.01)
+    _, r, m, trace = compiled(ts, robots, t, True, ROUNDS)
+    assert np.asarray(trace.running).tolist() == [2, 1, 1]
+    assert int(m.running) == 4 and int(m.trials) == 2
+    assert np.asarray(r.states.outcome).tolist() == [E.LATERAL, E.TIMEOUT]  # both wait
+    assert float(r.states.yaw[0]) == 2.0  # robot 0 has waited, parked before its own step
+    # Both robots outside the corridor: their trials end in the first decision.
+    qpos = robots.states.data.qpos.at[:, 1].set(jnp.array([0.7, -0.7]))
+    robots = robots._replace(
+        states=robots.states._replace(data=robots.states.data.replace(qpos=qpos))
+    )
+    ts_once, _, m, trace = compiled(ts, robots, t, True, ONCE)
+    assert int(m.decisions) == 1 and np.asarray(trace.running).tolist() == [2, 0, 0]
+    assert int(m.outcomes[E.LATERAL]) == 2 and int(m.updates) == 2
+    assert np.abs(np.asarray(ts_once.weights - ts.weights)).max() > 0, "no update happened"
+
+
+def test_serial_c_mujoco_trainer_learns_like_the_mjx_trainer(compiled):
     """Same model, controller and learner: one greedy trial from the same weights gives the same
     actions and nearly the same update; only float32 MJX vs float64 C contact physics differ."""
-    trainer = rollout.make_trainer(CONFIG)
-    ts = rollout.init_train_state(trainer, 0)
+    ts, robots = at_home(compiled, [4.0, 4.0])
     w0 = jax.random.normal(jax.random.PRNGKey(5), ts.weights.shape) * 0.01
     ts = ts._replace(weights=w0)
-    states = trainer.reset(jnp.array([4.0, 4.0]))
-    states = states._replace(outcome=states.outcome.at[1].set(E.TIMEOUT))  # one robot only
-    ts_mjx, _, m = trainer.rollout(ts, states, jnp.float32(0.0), True, False)
+    states = robots.states._replace(
+        outcome=jnp.array([E.RUNNING, E.TIMEOUT], jnp.int32),  # one robot only
+        learning=jnp.zeros(2, bool),  # it learns once it has reached the start speed
+    )
+    ts_mjx, _, m, _ = compiled(ts, robots._replace(states=states), jnp.float32(0.0), True, ONCE)
     serial = SerialTrainer(ENV)
     serial.weights = w0
     result = serial.trial(0.0, yaw=4.0)
@@ -245,13 +327,22 @@ def test_serial_c_mujoco_trainer_learns_like_the_mjx_trainer():
 
 
 def test_cli_runs_end_to_end(tmp_path):
+    """--trials 3 of two robots whose trials end together: the second chunk reaches 4 trials,
+    which ends the run."""
     out = tmp_path / "run"
     # CONFIG's program (2 robots, 0.9 s trials): compiled once for the module, by full_run.
-    r = run_cli("--num-envs", "2", "--trials", "2", "--max-trial-time", "0.9", "--out", str(out))
+    r = run_cli("--num-envs", "2", "--trials", "3", "--max-trial-time", "0.9", "--out", str(out))
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "[round 1/1]" in r.stdout
+    assert "[chunk 1] trials 2/3 (+2)" in r.stdout and "[chunk 2] trials 4/3 (+2)" in r.stdout
+    assert "[chunk 3]" not in r.stdout
     for name in (T.CONFIG_FILE, T.METRICS_FILE, "policy.npz", T.CHECKPOINT_DIR):
         assert (out / name).exists(), name
+    rows = [json.loads(line) for line in (out / T.METRICS_FILE).read_text().splitlines()]
+    assert [(r["kind"], r["trials_done"]) for r in rows] == [
+        ("train", 2),
+        ("train", 4),
+        ("eval", 4),
+    ]
 
 
 def test_help_explains_every_flag():
@@ -266,6 +357,8 @@ def test_help_explains_every_flag():
         "--temperature",
         "--max-trial-time",
         "--yaw-max",
+        "--chunk-decisions",
+        "--schedule",
     ):
         assert flag in r.stdout
 
@@ -276,6 +369,8 @@ def test_help_explains_every_flag():
         (["--num-envs", "0"], "--num-envs must be a positive integer"),
         (["--trials", "-5"], "--trials must be a positive integer"),
         (["--yaw-max", "120"], "--yaw-max must lie in [0, 90]"),
+        (["--chunk-decisions", "-1"], "--chunk-decisions must be >= 0"),
+        (["--schedule", "waves"], "invalid choice: 'waves'"),
         (["--temperature", "-1"], "--temperature must be >= 0"),
         (["--max-trial-time", "0"], "--max-trial-time must be in"),
         (["--num-envs", "abc"], "invalid int value"),  # argparse's own errors: one line too
@@ -319,7 +414,7 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
         ("robot.integrator=RK4", "integrator must be one of Euler, implicitfast"),
         ("robot.contact_timeconst=0.001", "contact_timeconst must be at least 2 time steps"),
         ("robot.contact_dampratio=-1", "contact_dampratio positive"),
-        ("learner.batch_update=median", "batch_update must be one of mean, sequential"),
+        ("learner.batch_update=median", "batch_update must be one of mean, sum, sequential"),
     ):
         with pytest.raises(T.UsageError, match=problem):
             T.config_from_args(T.parser().parse_args(["--set", text]))
