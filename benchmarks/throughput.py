@@ -14,14 +14,18 @@ Measures, on whatever machine runs it:
    ways: robots at rest (zero commands, as in every earlier measurement), and robots replaying
    commands recorded from the controller under the trainer's own policy ("replay": the
    trainer's kind of motion, which costs the batched constraint solver more iterations than
-   standing still).
+   standing still);
+5. the two schedules of the trainer on the same real training-track trials (``--compare-*``:
+   a few robots, trials of a short time limit, so that some end before it): flowing trials
+   (an ended robot starts its next trial at the next decision) against rounds (ended robots
+   wait for the last one), from the same seed, counting only the steps of running robots.
 
 For each: compile time (apart), physics steps/s, decisions/s, trials/s and projected wall time
 for 500 trials of the full trial length, peak device memory, speed-up over (1) and the
 trainer's fraction of both ceilings. Prints a table, writes JSON and a log-log plot.
 
     python benchmarks/throughput.py                 # full sweep (for a GPU)
-    python benchmarks/throughput.py --quick         # CPU smoke run: one size, four XLA programs
+    python benchmarks/throughput.py --quick         # CPU run: one size, five XLA programs
 """
 
 from __future__ import annotations
@@ -135,32 +139,74 @@ def _action_shares(counts) -> list[float]:
 
 
 def bench_trainer(config: E.EnvConfig, b: int) -> tuple[dict, jax.Array]:
-    """(2)/(3) one jitted round of the MJX trainer at batch ``b``, after a warm-up round.
+    """(2)/(3) one jitted chunk of the MJX trainer at batch ``b`` (flowing trials, a chunk as
+    long as one full trial), after a warm-up chunk.
 
-    Returns the row and the weights the timed round started from (the warm-up round has
+    Returns the row and the weights the timed chunk started from (the warm-up chunk has
     learned), which the replay ceiling drives its robots with. The row's ``action_shares`` are
-    the physical actions taken in the timed round's learning decisions: on flat ground the
-    warm-up round has already taught the learner that advancing pays best.
+    the physical actions taken in the timed chunk's learning decisions: on flat ground the
+    warm-up chunk has already taught the learner that advancing pays best.
     """
     cfg = rollout.TrainConfig(env=config, num_envs=b, trials=b)
     trainer = rollout.make_trainer(cfg)
     ts = rollout.init_train_state(trainer, 0)
+    robots = rollout.waiting_robots(trainer)
     t = time.perf_counter()
-    compiled = rollout.compiled_rounds(trainer)
+    compiled = rollout.compiled_chunk(trainer)
     compile_s = time.perf_counter() - t
     temperature = jnp.float32(config.learner.temperature)
-    ts, m = compiled(ts, temperature, True, False)  # warm-up round
+    flow = jnp.int32(rollout.FLOW)
+    ts, robots, m, _ = compiled(ts, robots, temperature, True, flow)  # warm-up chunk
     jax.block_until_ready(ts.weights)
     weights = ts.weights
     t = time.perf_counter()
-    ts, m = compiled(ts, temperature, True, False)
+    ts, robots, m, _ = compiled(ts, robots, temperature, True, flow)
     jax.block_until_ready(ts.weights)
     run_s = time.perf_counter() - t
-    steps = cfg.physics_steps(np.asarray(m.decisions)[0])  # the round may end early
+    steps = cfg.physics_steps(np.asarray(m.decisions))
     row = _row("MJX trainer", b, compile_s, run_s, steps)
-    row["blowups"] = int(np.asarray(m.outcomes)[0, E.BLOWUP])
-    row["action_shares"] = _action_shares(np.asarray(m.action_counts)[0])
+    row["blowups"] = int(np.asarray(m.outcomes)[E.BLOWUP])
+    row["action_shares"] = _action_shares(np.asarray(m.action_counts))
     return row, weights
+
+
+def bench_schedules(config: E.EnvConfig, b: int, chunks: int) -> list[dict]:
+    """(5) flowing trials against rounds: the same program, seed and trials, ``chunks`` chunks
+    (each one full trial long) of each schedule, after one untimed chunk.
+
+    A row's ``steps_per_s`` counts only the physics steps of robots whose trial was running
+    (``useful_share`` of all the steps the batch ran: in rounds, robots that wait for the last
+    one step too); ``completed_trials_per_s`` the trials that ended in the timed chunks.
+    """
+    cfg = rollout.TrainConfig(env=config, num_envs=b, trials=b)
+    trainer = rollout.make_trainer(cfg)
+    t = time.perf_counter()
+    compiled = rollout.compiled_chunk(trainer)
+    compile_s = time.perf_counter() - t
+    temperature = jnp.float32(config.learner.temperature)
+    rows = []
+    for schedule in rollout.SCHEDULES:
+        mode = jnp.int32(dataclasses.replace(cfg, schedule=schedule).mode)
+        ts = rollout.init_train_state(trainer, 0)
+        robots = rollout.waiting_robots(trainer)
+        ts, robots, _, _ = compiled(ts, robots, temperature, True, mode)  # the first trials
+        jax.block_until_ready(ts.weights)
+        running = decisions = trials = 0
+        t = time.perf_counter()
+        for _ in range(chunks):
+            ts, robots, m, _ = compiled(ts, robots, temperature, True, mode)
+            running += int(m.running)
+            decisions += int(m.decisions)
+            trials += int(m.trials)
+        run_s = time.perf_counter() - t
+        useful = running * config.physics_steps_per_decision
+        row = _row(f"MJX trainer, {schedule}", b, compile_s, run_s, useful)
+        row["useful_share"] = useful / cfg.physics_steps(decisions)
+        row["completed_trials"] = trials
+        row["completed_trials_per_s"] = trials / run_s
+        row["trial_time_s"] = config.learner.max_trial_time
+        rows.append(row)  # both schedules: the compile time of their one program
+    return rows
 
 
 def bench_ceiling(config: E.EnvConfig, b: int) -> dict:
@@ -401,7 +447,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="CPU smoke run: size 1, 0.6 s trials, one serial trial",
+        help="CPU run: size 1, 0.6 s trials, one serial trial; the schedules compared on "
+        "4 robots, 2 chunks of 12 s trials",
+    )
+    compare = p.add_argument_group("flowing trials against rounds (5)")
+    compare.add_argument(
+        "--compare-envs",
+        type=int,
+        default=None,
+        help="robots of the comparison (default 256; 4 with --quick; 0: skip it)",
+    )
+    compare.add_argument(
+        "--compare-trial-time",
+        type=float,
+        default=None,
+        help="time limit of the comparison's trials, s (default 60, the package's; 12 with "
+        "--quick: the robots reach the block at about 4 s)",
+    )
+    compare.add_argument(
+        "--compare-chunks",
+        type=int,
+        default=2,
+        help="timed chunks of each schedule, each one trial long (default 2)",
     )
     tuning = p.add_argument_group("tuning knobs (defaults are the package's)")
     tuning.add_argument("--iterations", type=int, default=None, help="constraint solver iterations")
@@ -435,6 +502,14 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(e))
     if args.quick:
         args.trial_time, args.serial_trials = 0.6, 1
+    if args.compare_envs is None:
+        args.compare_envs = 4 if args.quick else 256
+    if args.compare_trial_time is None:
+        args.compare_trial_time = 12.0 if args.quick else E.EnvConfig().learner.max_trial_time
+    if args.compare_envs < 0 or args.compare_chunks <= 0:
+        p.error("--compare-envs must be >= 0 and --compare-chunks positive")
+    if not 0.3 <= args.compare_trial_time <= 600:
+        p.error("--compare-trial-time must be in [0.3, 600] s")
     if not 0.3 <= args.trial_time <= 60 or args.serial_trials < 0:
         p.error("--trial-time must be in [0.3, 60] s and --serial-trials ≥ 0")
     if args.serial_only and not args.serial_trials:
@@ -492,6 +567,11 @@ def main(argv: list[str] | None = None) -> int:
                 "matmul_precision": args.matmul_precision,
                 "xla_flags": os.environ.get("XLA_FLAGS", ""),
             },
+            "compare": {
+                "num_envs": args.compare_envs,
+                "trial_time_s": args.compare_trial_time,
+                "chunks": args.compare_chunks,
+            },
             "rows": rows,
         }
         args.out.write_text(json.dumps(result, indent=2))
@@ -540,6 +620,20 @@ def main(argv: list[str] | None = None) -> int:
                 break
             finally:
                 save()
+    if args.compare_envs and not args.serial_only and not out_of_memory:
+        lp = dataclasses.replace(config.learner, max_trial_time=args.compare_trial_time)
+        compared = bench_schedules(
+            dataclasses.replace(config, learner=lp), args.compare_envs, args.compare_chunks
+        )
+        rows.extend(compared)
+        for r in compared:
+            print(
+                f"  {r['name']} @ {r['num_envs']}, {r['trial_time_s']:g} s trials: "
+                f"{r['steps_per_s']:.3g} steps/s of running robots ({r['useful_share']:.0%} "
+                f"of the steps), {r['completed_trials']} trials completed",
+                flush=True,
+            )
+        save()
     print(table(rows))
     png = args.out.with_suffix(".png")
     print(f"wrote {args.out}" + (f" and {png}" if plot(rows, png, device) else " (no matplotlib)"))

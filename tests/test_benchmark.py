@@ -25,6 +25,13 @@ def test_quick_benchmark_reports_every_row(tmp_path):
             "1",
             "--set",
             "robot.contact_timeconst=0.012",
+            # the schedules compared on the trainer's own program: no further compilation
+            "--compare-envs",
+            "1",
+            "--compare-trial-time",
+            "0.6",
+            "--compare-chunks",
+            "1",
             "--out",
             str(out),
         ],
@@ -48,6 +55,8 @@ def test_quick_benchmark_reports_every_row(tmp_path):
         "MJX trainer",
         "bare mjx.step",
         "bare mjx.step, replay",
+        "MJX trainer, flow",
+        "MJX trainer, rounds",
     ]
     for row in result["rows"]:
         keys = ["steps_per_s", "decisions_per_s", "trials_per_s", "projected_500_trials_s"]
@@ -73,6 +82,10 @@ def test_quick_benchmark_reports_every_row(tmp_path):
         shares = row["action_shares"]
         assert len(shares) == 7 and min(shares) >= 0, row
         assert abs(sum(shares) - 1) < 1e-3 or sum(shares) == 0, row
+    # One robot's trials flow as rounds do: every step is a running robot's.
+    for name in ("MJX trainer, flow", "MJX trainer, rounds"):
+        row = rows[name]
+        assert row["useful_share"] == 1 and row["completed_trials"] == 1, row
     assert "× serial" in r.stdout and result["device"]
 
 
@@ -89,6 +102,8 @@ def test_quick_benchmark_reports_every_row(tmp_path):
         (["--set", "robot.contact_timeconst=0"], "contact_timeconst must be at least"),
         (["--set", "robot.no_such=1"], "robot has no parameter 'no_such'"),
         (["--serial-only", "--serial-trials", "0"], "--serial-only needs"),
+        (["--compare-chunks", "0"], "--compare-chunks positive"),
+        (["--compare-trial-time", "0.1"], "--compare-trial-time must be in"),
     ],
 )
 def test_bad_flags_are_refused_in_one_line(args, message):
