@@ -275,6 +275,33 @@ def test_two_robots_on_one_unit_by_hand() -> None:
     np.testing.assert_allclose(inc, [[0.2, 0, 0, 0.4, 0, 0, 0]], rtol=1e-6)
 
 
+def test_summed_increment_by_hand() -> None:
+    """The "sum" rule: the robots' eq. (9) increments added up, capped at a full step to their
+    mean TD target where α·A > 1."""
+    phi, actions, ok = jnp.array([[0.3], [0.5]]), jnp.array([0, 0]), jnp.array([True, True])
+    delta = jnp.array([0.2, 0.4])
+    # α·A = 0.5·0.8 = 0.4 ≤ 1: the sum, 0.3·0.2 + 0.5·0.4 = 0.26 (per unit of α).
+    assert float(nrbf.summed_increment(phi, actions, delta, ok, 0.5)[0, 0]) == pytest.approx(0.26)
+    # Ten robots fully on the unit, δ = 0.2 … 0.4 (mean 0.3): α·A = 5 > 1, so α·inc = 0.3.
+    ten = nrbf.summed_increment(
+        jnp.ones((10, 1)), jnp.zeros(10, int), jnp.linspace(0.2, 0.4, 10), jnp.ones(10, bool), 0.5
+    )
+    assert 0.5 * float(ten[0, 0]) == pytest.approx(0.3)
+    # Two robots on the unit at α = 0.5: the sum (0.6), where the mean rule moves by 0.3.
+    two = jnp.ones((2, 1)), jnp.zeros(2, int), delta, ok
+    assert float(nrbf.summed_increment(*two, 0.5)[0, 0]) == pytest.approx(0.6)
+    assert float(nrbf.batched_increment(*two)[0, 0]) == pytest.approx(0.3)
+    # Masked robots add nothing, whatever they hold.
+    nan = nrbf.summed_increment(
+        jnp.array([[0.3], [jnp.nan]]),
+        actions,
+        jnp.array([0.2, jnp.inf]),
+        jnp.array([True, False]),
+        0.5,
+    )
+    assert float(nan[0, 0]) == pytest.approx(0.06)
+
+
 def test_batched_increment_against_double_loop(grid: nrbf.Grid) -> None:
     rng = np.random.default_rng(4)
     b = 24
@@ -396,8 +423,8 @@ def test_sequential_update_against_numpy_loop(grid: nrbf.Grid) -> None:
     assert np.abs(expected - (w0 + 0.5 * 0.997**4 * mean)).max() > 1e-3
 
 
-@pytest.mark.parametrize("rule", ["mean", "sequential"])
-def test_one_robot_updates_alike_under_both_rules(grid: nrbf.Grid, rule: str) -> None:
+@pytest.mark.parametrize("rule", ["mean", "sum", "sequential"])
+def test_one_robot_updates_alike_under_every_rule(grid: nrbf.Grid, rule: str) -> None:
     s, s_next, w0, actions, rewards, terminal, _ = _sequential_case(2, seed=6)
     rp = dataclasses.replace(P, batch_update=rule)
     opt = nrbf.make_optimizer(rp)
@@ -432,10 +459,10 @@ def test_one_robot_updates_alike_under_both_rules(grid: nrbf.Grid, rule: str) ->
     np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-6)
 
 
-@pytest.mark.parametrize("rule", ["mean", "sequential"])
+@pytest.mark.parametrize("rule", ["mean", "sum", "sequential"])
 def test_a_blown_up_robot_leaves_the_update_of_the_others_unchanged(grid, rule: str) -> None:
     """Robot 0's transition is NaN everywhere (its physics blew up) and invalid: the update
-    equals robot 1's alone, under both rules (the MJX round builds this Transition)."""
+    equals robot 1's alone, under every rule (the MJX chunk builds this Transition)."""
     s, s_next, w0, actions, rewards, terminal, _ = _sequential_case(2, seed=7)
     rp = dataclasses.replace(P, batch_update=rule)
     opt = nrbf.make_optimizer(rp)
