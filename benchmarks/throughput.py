@@ -147,7 +147,9 @@ def bench_trainer(config: E.EnvConfig, b: int) -> tuple[dict, jax.Array]:
     the physical actions taken in the timed chunk's learning decisions: on flat ground the
     warm-up chunk has already taught the learner that advancing pays best.
     """
-    cfg = rollout.TrainConfig(env=config, num_envs=b, trials=b)
+    cfg = rollout.TrainConfig(
+        env=config, num_envs=b, trials=b, chunk_decisions=config.decisions_per_trial
+    )
     trainer = rollout.make_trainer(cfg)
     ts = rollout.init_train_state(trainer, 0)
     robots = rollout.waiting_robots(trainer)
@@ -178,7 +180,9 @@ def bench_schedules(config: E.EnvConfig, b: int, chunks: int) -> list[dict]:
     (``useful_share`` of all the steps the batch ran: in rounds, robots that wait for the last
     one step too); ``completed_trials_per_s`` the trials that ended in the timed chunks.
     """
-    cfg = rollout.TrainConfig(env=config, num_envs=b, trials=b)
+    cfg = rollout.TrainConfig(
+        env=config, num_envs=b, trials=b, chunk_decisions=config.decisions_per_trial
+    )
     trainer = rollout.make_trainer(cfg)
     t = time.perf_counter()
     compiled = rollout.compiled_chunk(trainer)

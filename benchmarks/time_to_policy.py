@@ -69,9 +69,14 @@ class Programs:
 def compile_programs(env: E.EnvConfig, num_envs: int, eval_yaws: int, trials: int) -> Programs:
     """Both programs, compiled; one serves both when the sizes agree."""
     t = time.perf_counter()
-    trainer = R.make_trainer(R.TrainConfig(env=env, num_envs=num_envs, trials=trials))
+    chunk = env.decisions_per_trial
+    trainer = R.make_trainer(
+        R.TrainConfig(env=env, num_envs=num_envs, trials=trials, chunk_decisions=chunk)
+    )
     train_chunk = R.compiled_chunk(trainer)
-    evaluator = R.make_trainer(R.TrainConfig(env=env, num_envs=eval_yaws, trials=eval_yaws))
+    evaluator = R.make_trainer(
+        R.TrainConfig(env=env, num_envs=eval_yaws, trials=eval_yaws, chunk_decisions=chunk)
+    )
     R.compiled_chunk(evaluator)
     return Programs(trainer, train_chunk, evaluator, time.perf_counter() - t)
 

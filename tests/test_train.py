@@ -27,10 +27,10 @@ from wheelleg_mjx.policy import load_policy
 from wheelleg_mjx.serial import SerialTrainer
 
 # Three 300 ms decisions per trial, two robots: the smallest run that exercises learning.
-# A chunk is one trial's decisions (the default): each chunk completes both robots' trials.
+# A chunk of three decisions, one trial's: each chunk completes both robots' trials.
 LEARNER = dataclasses.replace(E.EnvConfig().learner, max_trial_time=0.9)
 ENV = dataclasses.replace(E.EnvConfig(), learner=LEARNER)
-CONFIG = T.TrainConfig(env=ENV, num_envs=2, trials=4, seed=3)
+CONFIG = T.TrainConfig(env=ENV, num_envs=2, trials=4, seed=3, chunk_decisions=3)
 ONCE, FLOW, ROUNDS = (jnp.int32(m) for m in (rollout.ONCE, rollout.FLOW, rollout.ROUNDS))
 
 
@@ -180,8 +180,6 @@ def test_programs_are_cached_by_value_and_the_temperature_is_an_argument():
     )
     a, b = rollout.make_trainer(CONFIG), rollout.make_trainer(other)
     assert a.run_chunk is b.run_chunk and a.config == CONFIG and b.config == other
-    explicit = dataclasses.replace(CONFIG, chunk_decisions=CONFIG.env.decisions_per_trial)
-    assert rollout.make_trainer(explicit).run_chunk is a.run_chunk
     for shape in (dict(num_envs=3), dict(chunk_decisions=4)):
         c = rollout.make_trainer(dataclasses.replace(CONFIG, **shape))
         assert c.run_chunk is not a.run_chunk, shape
@@ -331,7 +329,10 @@ def test_cli_runs_end_to_end(tmp_path):
     which ends the run."""
     out = tmp_path / "run"
     # CONFIG's program (2 robots, 0.9 s trials): compiled once for the module, by full_run.
-    r = run_cli("--num-envs", "2", "--trials", "3", "--max-trial-time", "0.9", "--out", str(out))
+    r = run_cli(
+        *("--num-envs", "2", "--trials", "3", "--max-trial-time", "0.9", "--chunk-decisions", "3"),
+        *("--out", str(out)),
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "[chunk 1] trials 2/3 (+2)" in r.stdout and "[chunk 2] trials 4/3 (+2)" in r.stdout
     assert "[chunk 3]" not in r.stdout
@@ -369,7 +370,7 @@ def test_help_explains_every_flag():
         (["--num-envs", "0"], "--num-envs must be a positive integer"),
         (["--trials", "-5"], "--trials must be a positive integer"),
         (["--yaw-max", "120"], "--yaw-max must lie in [0, 90]"),
-        (["--chunk-decisions", "-1"], "--chunk-decisions must be >= 0"),
+        (["--chunk-decisions", "0"], "--chunk-decisions must be a positive integer"),
         (["--schedule", "waves"], "invalid choice: 'waves'"),
         (["--temperature", "-1"], "--temperature must be >= 0"),
         (["--max-trial-time", "0"], "--max-trial-time must be in"),

@@ -1,7 +1,7 @@
 """The pure core of training: the learner's state and the jitted chunk of flowing trials.
 
 B robots run on the training track, each before a step of its own yaw, and share one
-Q-function. The jitted unit is a *chunk*: ``decisions_per_chunk`` 300 ms decisions (a
+Q-function. The jitted unit is a *chunk*: ``chunk_decisions`` 300 ms decisions (a
 ``lax.scan``), each a ``lax.scan`` over 1 ms physics steps, ``vmap``-ped over the robots once.
 How a robot's next trial starts is the *mode*, a traced argument of the one program:
 
@@ -51,19 +51,15 @@ class TrainConfig:
     num_envs: int = 256
     trials: int = 500  # completed trials after which the run stops (at the end of a chunk)
     seed: int = 0
-    chunk_decisions: int = 0  # decisions per jitted call; 0: those of one full trial
+    chunk_decisions: int = 50  # decisions per jitted call (15 s of every robot's trials)
     schedule: str = "flow"  # SCHEDULES
     eval_every: int = 0  # chunks between greedy evaluations; 0: only at the end
     checkpoint_every: int = 1  # chunks between checkpoints
 
     def __post_init__(self):
-        for name in ("num_envs", "trials", "checkpoint_every"):
+        for name in ("num_envs", "trials", "chunk_decisions", "checkpoint_every"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
-        if not (isinstance(self.chunk_decisions, int) and self.chunk_decisions >= 0):
-            raise ValueError(
-                f"chunk_decisions must be an integer >= 0, got {self.chunk_decisions!r}"
-            )
         if self.schedule not in SCHEDULES:
             raise ValueError(
                 f"schedule must be one of {', '.join(SCHEDULES)}, got {self.schedule!r}"
@@ -75,11 +71,6 @@ class TrainConfig:
             raise ValueError(f"temperature must be >= 0 (0: greedy), got {lp.temperature!r}")
         if not (math.isfinite(lp.max_trial_time) and lp.max_trial_time > 0):
             raise ValueError(f"max trial time must be positive, got {lp.max_trial_time!r}")
-
-    @property
-    def decisions_per_chunk(self) -> int:
-        """Decisions of one jitted call: ``chunk_decisions``, or one full trial's if 0."""
-        return self.chunk_decisions or self.env.decisions_per_trial
 
     @property
     def mode(self) -> int:
@@ -99,7 +90,7 @@ class TrainConfig:
         compilation."""
         learner = dataclasses.replace(self.env.learner, temperature=0.0)
         env = dataclasses.replace(self.env, learner=learner)
-        return env, self.num_envs, self.decisions_per_chunk
+        return env, self.num_envs, self.chunk_decisions
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -162,7 +153,7 @@ class ChunkMetrics(NamedTuple):
 
 
 class DecisionTrace(NamedTuple):
-    """What each decision of a chunk reports, ``[decisions_per_chunk]`` each."""
+    """What each decision of a chunk reports, ``[chunk_decisions]`` each."""
 
     trials_done: jax.Array  # trials completed before the decision
     alpha: jax.Array  # α(trials_done): the learning rate of the decision's update
@@ -359,7 +350,7 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
         return ChunkCarry(learner, robots, m, c.k + 1)
 
     def run_chunk(ts: TrainState, robots: Robots, temperature, learn, mode):
-        """``decisions_per_chunk`` decisions from ``robots``, in chunk ``mode`` (traced: one
+        """``chunk_decisions`` decisions from ``robots``, in chunk ``mode`` (traced: one
         program for both schedules and the greedy evaluation); ``learn`` (traced) off leaves
         the weights as they are. Returns the new state, the robots, the chunk's metrics and
         its per-decision trace."""
@@ -473,7 +464,7 @@ def greedy_evaluation(trainer: Trainer, ts: TrainState, runs: int | None = None)
         robots, greedy = stack([robots] * runs), jnp.zeros(runs, jnp.float32)
     total = None
     for _ in range(
-        math.ceil(trainer.env.config.decisions_per_trial / trainer.config.decisions_per_chunk)
+        math.ceil(trainer.env.config.decisions_per_trial / trainer.config.chunk_decisions)
     ):
         _, robots, m, _ = compiled(ts, robots, greedy, False, jnp.int32(ONCE))
         total = m if total is None else add_metrics(total, m)

@@ -326,7 +326,7 @@ def train(
         compiled = compiled_chunk(trainer, n if stacked else None)
         what = f"{n} runs × {config.num_envs} robots" if stacked else f"{config.num_envs} robots"
         log(
-            f"compiled the chunk of {config.decisions_per_chunk} decisions in "
+            f"compiled the chunk of {config.chunk_decisions} decisions in "
             f"{time.perf_counter() - t0:.1f} s ({what} on {device}, {config.schedule} schedule)"
         )
         while np.any(trials_done(ts) < config.trials):

@@ -92,8 +92,8 @@ def parser() -> argparse.ArgumentParser:
         "--chunk-decisions",
         type=int,
         default=d.chunk_decisions,
-        help="300 ms decisions per jitted call, each call reported and checkpointed "
-        "(default 0: those of one full trial, 200 at 60 s)",
+        help=f"300 ms decisions per jitted call, each call reported and checkpointed "
+        f"(default {d.chunk_decisions}: 15 s of every robot's trials)",
     )
     p.add_argument(
         "--schedule",
@@ -115,15 +115,15 @@ def parser() -> argparse.ArgumentParser:
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The run's config from the flags; UsageError on a bad value."""
     d = TrainConfig()
-    for flag, value in (("--num-envs", args.num_envs), ("--trials", args.trials)):
-        if value <= 0:
-            raise UsageError(f"{flag} must be a positive integer, got {value}")
     for flag, value in (
-        ("--eval-every", args.eval_every),
+        ("--num-envs", args.num_envs),
+        ("--trials", args.trials),
         ("--chunk-decisions", args.chunk_decisions),
     ):
-        if value < 0:
-            raise UsageError(f"{flag} must be >= 0, got {value}")
+        if value <= 0:
+            raise UsageError(f"{flag} must be a positive integer, got {value}")
+    if args.eval_every < 0:
+        raise UsageError(f"--eval-every must be >= 0, got {args.eval_every}")
     if not (math.isfinite(args.yaw_max) and 0 <= args.yaw_max <= 90):
         raise UsageError(f"--yaw-max must lie in [0, 90] degrees, got {args.yaw_max}")
     if (problem := learner_flags_error(args)) is not None:
