@@ -124,13 +124,14 @@ def checkpointer(out: pathlib.Path):
 
 def save_checkpoint(mngr, ts: TrainState, robots: Robots | None = None, step: int | None = None):
     """Save ``ts`` and the ``robots`` as checkpoint ``step`` (default: its chunk; give it for
-    stacked states). The robots' pytree is saved as the list of its leaves."""
+    stacked states). The robots' pytree is saved as the list of its non-empty leaves (orbax
+    saves no empty array; MJX's data has some)."""
     import orbax.checkpoint as ocp
 
     step = int(ts.chunk) if step is None else step
     tree = ts._asdict()
     if robots is not None:
-        tree["robots"] = jax.tree.leaves(robots)
+        tree["robots"] = [x for x in jax.tree.leaves(robots) if x.size]
     mngr.save(step, args=ocp.args.StandardSave(tree))
     mngr.wait_until_finished()
 
@@ -149,7 +150,7 @@ def restore_checkpoint(
         step = mngr.latest_step()
         if step is None:
             raise UsageError(f"--resume {out}: no checkpoint in {out / CHECKPOINT_DIR}")
-        tree = {**template._asdict(), "robots": jax.tree.leaves(robots)}
+        tree = {**template._asdict(), "robots": [x for x in jax.tree.leaves(robots) if x.size]}
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
         restored = mngr.restore(step, args=ocp.args.StandardRestore(abstract))
     except UsageError:
@@ -157,10 +158,11 @@ def restore_checkpoint(
     except Exception as e:  # orbax raises many kinds on a damaged folder
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise UsageError(f"--resume {out}: cannot read the checkpoint ({first[:160]})") from None
-    leaves = restored.pop("robots")
+    saved = iter(restored.pop("robots"))
     ts = TrainState(**restored)
     if not bool(jnp.all(jnp.isfinite(ts.weights))):
         raise UsageError(f"--resume {out}: the checkpoint's weights are not finite")
+    leaves = [next(saved) if x.size else x for x in jax.tree.leaves(robots)]
     return ts, jax.tree.unflatten(jax.tree.structure(robots), leaves)
 
 
