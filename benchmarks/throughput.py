@@ -452,7 +452,7 @@ def main(argv: list[str] | None = None) -> int:
         "--quick",
         action="store_true",
         help="CPU run: size 1, 0.6 s trials, one serial trial; the schedules compared on "
-        "4 robots, 2 chunks of 12 s trials",
+        "4 robots, 2 chunks of 20 s trials",
     )
     compare = p.add_argument_group("flowing trials against rounds (5)")
     compare.add_argument(
@@ -465,8 +465,8 @@ def main(argv: list[str] | None = None) -> int:
         "--compare-trial-time",
         type=float,
         default=None,
-        help="time limit of the comparison's trials, s (default 60, the package's; 12 with "
-        "--quick: the robots reach the block at about 4 s)",
+        help="time limit of the comparison's trials, s (default 60, the package's; 20 with "
+        "--quick, long enough for some trials to end before it)",
     )
     compare.add_argument(
         "--compare-chunks",
@@ -509,7 +509,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.compare_envs is None:
         args.compare_envs = 4 if args.quick else 256
     if args.compare_trial_time is None:
-        args.compare_trial_time = 12.0 if args.quick else E.EnvConfig().learner.max_trial_time
+        args.compare_trial_time = 20.0 if args.quick else E.EnvConfig().learner.max_trial_time
     if args.compare_envs < 0 or args.compare_chunks <= 0:
         p.error("--compare-envs must be >= 0 and --compare-chunks positive")
     if not 0.3 <= args.compare_trial_time <= 600:
