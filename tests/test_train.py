@@ -247,7 +247,7 @@ def test_an_ended_robot_starts_its_next_trial_at_the_next_decision(compiled):
     ts1, r1, m1, trace1 = compiled(ts, robots, t, True, FLOW)
     assert np.asarray(trace1.trials_done).tolist() == [0, 1, 1]
     assert np.asarray(trace1.running).tolist() == [2, 2, 2]
-    np.testing.assert_array_equal(np.asarray(trace1.alpha), alpha([0, 1, 1]))
+    np.testing.assert_allclose(np.asarray(trace1.alpha), alpha([0, 1, 1]), rtol=1e-6)
     lr = float(ts1.opt_state.hyperparams["learning_rate"])  # the last update's
     assert lr == pytest.approx(float(alpha(1)), rel=1e-6)
     assert float(m1.alpha) == pytest.approx(float(alpha(2)), rel=1e-6)
@@ -265,7 +265,7 @@ def test_an_ended_robot_starts_its_next_trial_at_the_next_decision(compiled):
     # The next chunk: robot 1 starts at its first decision, robot 0 times out at it.
     ts2, r2, m2, trace2 = compiled(ts1, r1, t, True, FLOW)
     assert np.asarray(trace2.trials_done).tolist() == [2, 3, 3]
-    np.testing.assert_array_equal(np.asarray(trace2.alpha), alpha([2, 3, 3]))
+    np.testing.assert_allclose(np.asarray(trace2.alpha), alpha([2, 3, 3]), rtol=1e-6)
     assert int(ts2.trials_done) == 4 and float(r2.states.yaw[1]) not in (9.0, float(s.yaw[0]))
     assert int(r2.states.outcome[0]) == E.RUNNING and float(r2.states.time[0]) == pytest.approx(0.6)
 

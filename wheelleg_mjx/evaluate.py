@@ -179,7 +179,7 @@ def run_config(run: pathlib.Path) -> E.EnvConfig:
 
 
 def checkpoint_steps(run: pathlib.Path) -> list[int]:
-    """The rounds at which ``run`` saved a checkpoint, oldest first."""
+    """The chunks at which ``run`` saved a checkpoint, oldest first."""
     from wheelleg_mjx import train as T
 
     folder = run / T.CHECKPOINT_DIR
