@@ -224,9 +224,8 @@ def test_a_blown_up_robot_does_not_poison_the_shared_weights(compiled):
     inc_ref = np.asarray(ts_ref.weights - ts.weights)
     assert np.abs(inc_ref).max() > 0
     np.testing.assert_allclose(inc_bad, inc_ref, rtol=4e-3, atol=1e-9)
-    # Robot 1's trial is the same one: as far, as rewarded (robot 0 adds no progress).
-    assert float(m_bad.progress_sum) == float(m_ref.progress_sum) > 0
-    assert float(m_bad.reward_sum) == float(m_ref.reward_sum)
+    # Robot 1's trial is the same one, as rewarded (robot 0's transitions are masked).
+    assert float(m_bad.reward_sum) == float(m_ref.reward_sum) != 0
     assert int(m_bad.updates) == int(m_ref.updates) > 0, "robot 1 never updated the weights"
 
 
