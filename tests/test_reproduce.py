@@ -11,7 +11,7 @@ from test_train import CONFIG, assert_one_line_error, run_cli
 
 from wheelleg_mjx import env as E
 from wheelleg_mjx import reproduce as R
-from wheelleg_mjx import runner
+from wheelleg_mjx import rollout, runner
 from wheelleg_mjx import train as T
 from wheelleg_mjx.policy import load_policy
 
@@ -91,6 +91,38 @@ def test_resume_equals_uninterrupted(reproduction, tmp_path):
     np.testing.assert_array_equal(np.load(tmp_path / "weights.npy"), np.load(out / "weights.npy"))
     assert len(resumed["chunks"]) == 2
     assert resumed["greedy"]["outcomes_per_run"] == results["greedy"]["outcomes_per_run"]
+
+
+def test_a_run_that_has_completed_its_trials_waits_for_the_others(reproduction, tmp_path):
+    """Stacked runs stop together, at the chunk in which the last one reaches the trials: a run
+    that got there earlier keeps its state (and writes no row), the others train on as they
+    would alone."""
+    out, _ = reproduction
+    first = tmp_path / "first"
+    runner.train(dataclasses.replace(CONFIG, trials=2), first, log=lambda *_: None, runs=RUNS)
+    trainer = rollout.make_trainer(CONFIG)
+    template = rollout.stack([rollout.init_train_state(trainer, 0)] * len(RUNS))
+    robots = rollout.stack([rollout.waiting_robots(trainer)] * len(RUNS))
+    ts, robots = runner.restore_checkpoint(first, template, robots)
+    assert np.asarray(ts.trials_done).tolist() == [2] * len(RUNS)
+    # Run 0 as if it had completed its 4 trials already.
+    ts = ts._replace(trials_done=ts.trials_done.at[0].set(CONFIG.trials))
+    resumed = tmp_path / "resumed"
+    runner.save_checkpoint(runner.checkpointer(resumed), ts, robots, step=1)
+    rows = []
+    final = runner.train(
+        CONFIG,
+        resumed,
+        resume=True,
+        log=lambda *_: None,
+        progress_fn=lambda ts, r, dt: rows.append(r),
+        runs=RUNS,
+    )
+    assert len(rows) == 1 and rows[0][0] is None and all(r is not None for r in rows[0][1:])
+    np.testing.assert_array_equal(np.asarray(final.weights[0]), np.asarray(ts.weights[0]))
+    assert np.asarray(final.chunk).tolist() == [1, 2, 2, 2]
+    weights = np.load(out / "weights.npy")  # the uninterrupted runs
+    np.testing.assert_array_equal(np.asarray(final.weights[1:]), weights[1:])
 
 
 def test_greedy_summary_by_hand():
