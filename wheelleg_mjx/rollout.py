@@ -371,7 +371,7 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
         )
 
         def body(c: ChunkCarry, _):
-            key = jax.random.fold_in(k_chunk, c.k)
+            k_dec = jax.random.fold_in(k_chunk, c.k)  # this decision's, split by purpose
             trace = DecisionTrace(
                 trials_done=c.learner.trials_done,
                 alpha=alpha(c.learner.trials_done).astype(jnp.float32),
@@ -382,7 +382,7 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
             go = (mode != ONCE) | (trace.running > 0)
             c = jax.lax.cond(
                 go,
-                lambda c: decision(c, key, temperature, learn, mode),
+                lambda c: decision(c, k_dec, temperature, learn, mode),
                 lambda c: c._replace(k=c.k + 1),
                 c,
             )
