@@ -359,7 +359,7 @@ def train(
                 log(
                     f"[chunk {done}] {len(live)} of {n} runs training, trials "
                     f"{int(trials_done(ts).min())}-{int(trials_done(ts).max())}/{config.trials} | "
-                    f"training success {mean_sd(rates)} | {steps / dt / 1e6:.3f} M steps/s"
+                    f"training success {mean_sd(rates)} | {steps / dt:.3g} steps/s"
                 )
             else:
                 row = rows[0]
@@ -367,7 +367,7 @@ def train(
                 log(
                     f"[chunk {done}] trials {int(ts.trials_done)}/{config.trials} "
                     f"(+{row['trials']}) | success {rate} | reward {row['mean_reward']:.4f} | "
-                    f"α {row['alpha']:.4f} | {row['steps_per_s'] / 1e6:.3f} M steps/s | "
+                    f"α {row['alpha']:.4f} | {row['steps_per_s']:.3g} steps/s | "
                     f"blow-ups {row['blowups']}"
                 )
             if not bool(jnp.all(jnp.isfinite(ts.weights))):
