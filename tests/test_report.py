@@ -121,6 +121,16 @@ def test_old_results_with_seeds_read_as_runs():
     assert rows[0]["side"] == (0, 512) and rows[0]["paper"] is None
 
 
+def test_chunks_of_flowing_trials_are_read_with_the_rows_of_finished_runs_left_out(tmp_path):
+    """reproduce writes a row per chunk; a run that had completed its trials has None there."""
+    rows = [_round([1, 0], 2), _round([1, 1], 4)]
+    rows[1]["per_run"][1] = None  # run 1 had completed its trials after the first chunk
+    runs = [{"temperature": 0.01, "seed": 0}, {"temperature": 0.01, "seed": 1}]
+    (tmp_path / "results.json").write_text(json.dumps({"runs": runs, "chunks": rows}))
+    got = report.run_rows(tmp_path, report.load_results(tmp_path))
+    assert [(r["successes"], r["trials"]) for r in got] == [(2, 4), (0, 2)]
+
+
 def _damaged(tmp_path: pathlib.Path, what: str) -> list[str]:
     folder = tmp_path / what
     folder.mkdir()

@@ -13,14 +13,15 @@ training, the greedy cases crossed on the paper's suite (both mirror sides, wher
 a second table counts the failures by stage (:func:`wheelleg_mjx.model.scenes.stage_index`,
 the furthest crossing milestone a trial reached), summed over seeds.
 
-What it reads from ``results.json``: ``runs`` (each ``temperature``, ``seed``), ``rounds``
-(``per_run``: each run's training round, ``successes`` and ``trials_done``), ``greedy``
+What it reads from ``results.json``: ``runs`` (each ``temperature``, ``seed``), ``chunks``
+(``per_run``: each run's training chunk, ``successes`` and ``trials_done``; None for a run
+that had completed its trials), ``greedy``
 (``outcomes_per_run`` over the yaws, ``regular_share_away_from_obstacles_per_run``, and the
 same under ``mirrored``), ``config`` and ``device``. Optional: ``greedy.paper_per_run``, per run
 the JSON objects of ``evaluate --suite paper --json`` (each with ``success`` and ``stage``); a
 run folder's ``trials.jsonl`` (one line per training trial with ``outcome`` and ``stage``).
 Files written before the keys were named per run (``seeds``, ``per_seed``, ``*_per_seed``)
-are read too.
+and files of the trainer's rounds (``rounds`` in place of ``chunks``) are read too.
 
 A Markdown file keeps a generated table between two comments naming the folders (relative to
 the repository's root, the folder of ``pyproject.toml`` above the file)::
@@ -90,9 +91,11 @@ def load_results(folder: pathlib.Path) -> dict[str, Any]:
             {"temperature": float(r["temperature"]), "seed": int(r["seed"])}
             for r in results["runs"]
         ]
-        for rnd in results.get("rounds", []):
+        if "rounds" in results:  # written when the trainer ran rounds: one row per round
+            results["chunks"] = results.pop("rounds")
+        for rnd in results.get("chunks", []):
             if len(rnd["per_run"]) != len(runs):
-                raise ValueError("a round has not one row per run")
+                raise ValueError("a chunk has not one row per run")
     except (ValueError, KeyError, TypeError, AttributeError) as e:
         raise ReportError(f"{file}: unreadable ({type(e).__name__}: {e})") from None
     results["runs"] = runs
@@ -160,8 +163,8 @@ def run_rows(folder: pathlib.Path, results: dict[str, Any]) -> list[dict[str, An
     paper = greedy.get("paper_per_run")
     rows = []
     for i, run in enumerate(results["runs"]):
-        train = [rnd["per_run"][i] for rnd in results.get("rounds", [])]
-        train = [r for r in train if r.get("kind", "train") == "train"]
+        train = [rnd["per_run"][i] for rnd in results.get("chunks", [])]
+        train = [r for r in train if r is not None and r.get("kind", "train") == "train"]
         cases = paper[i] if paper is not None else None
         trials = _trials(run_folder(folder, run, results["runs"]))
         try:
