@@ -15,7 +15,9 @@ from wheelleg_mjx import rollout, runner
 from wheelleg_mjx import train as T
 from wheelleg_mjx.policy import load_policy
 
-OTHER_T = 0.05  # a second temperature next to CONFIG's
+# A second temperature next to CONFIG's, far enough from it that the runs' few learning
+# decisions (0.9 s trials) explore differently: at t = 1 action 1 is drawn 16% of the time.
+OTHER_T = 1.0
 RUNS = R.make_runs([CONFIG.env.learner.temperature, OTHER_T], CONFIG.seed, 2)
 
 
