@@ -178,7 +178,9 @@ def bench_schedules(config: E.EnvConfig, b: int, chunks: int) -> list[dict]:
 
     A row's ``steps_per_s`` counts only the physics steps of robots whose trial was running
     (``useful_share`` of all the steps the batch ran: in rounds, robots that wait for the last
-    one step too); ``completed_trials_per_s`` the trials that ended in the timed chunks.
+    one step too); ``completed_trials_per_s`` the trials that ended in the timed chunks;
+    ``compile_s`` the time to get the one program of both (about 0 where an earlier row of the
+    same shape compiled it).
     """
     cfg = rollout.TrainConfig(
         env=config, num_envs=b, trials=b, chunk_decisions=config.decisions_per_trial
