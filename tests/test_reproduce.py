@@ -10,8 +10,8 @@ import pytest
 from test_train import CONFIG, assert_one_line_error, run_cli
 
 from wheelleg_mjx import env as E
+from wheelleg_mjx import report, rollout, runner
 from wheelleg_mjx import reproduce as R
-from wheelleg_mjx import rollout, runner
 from wheelleg_mjx import train as T
 from wheelleg_mjx.policy import load_policy
 
@@ -125,6 +125,49 @@ def test_a_run_that_has_completed_its_trials_waits_for_the_others(reproduction, 
     assert np.asarray(final.chunk).tolist() == [1, 2, 2, 2]
     weights = np.load(out / "weights.npy")  # the uninterrupted runs
     np.testing.assert_array_equal(np.asarray(final.weights[1:]), weights[1:])
+
+
+def _key_paths(tree, prefix=""):
+    """Every key of nested dicts (a list's items read through its first), as paths."""
+    if isinstance(tree, dict):
+        paths = set()
+        for k, v in tree.items():
+            paths |= {f"{prefix}/{k}"} | _key_paths(v, f"{prefix}/{k}")
+        return paths
+    if isinstance(tree, list) and tree:
+        return _key_paths(tree[0], f"{prefix}[]")
+    return set()
+
+
+def test_serial_backend_writes_the_mjx_backends_keys(reproduction, tmp_path):
+    """reproduce --backend serial: results.json has every key of the MJX backend's, with the
+    same meaning, so that one reader and one learning curve serve both."""
+    from test_serial_run import serial_reproduction
+
+    from wheelleg_mjx import serial as S
+
+    _, mjx = reproduction
+    config = S.serial_config(CONFIG.env, trials=2, seed=CONFIG.seed, checkpoint_every=1)
+    runs = R.make_runs([CONFIG.env.learner.temperature], CONFIG.seed, 1)
+    serial = serial_reproduction(tmp_path, runs, config, CONFIG.num_envs)
+    missing = _key_paths(mjx) - _key_paths(serial)
+    assert not missing, sorted(missing)
+    assert serial["backend"] == "serial" and serial["runs"] == [dataclasses.asdict(runs[0])]
+    assert [r["per_run"][0]["trials_done"] for r in serial["chunks"]] == [1, 2]
+    g = serial["greedy"]
+    assert g["yaws"] == mjx["greedy"]["yaws"] and g["trials_done_per_run"] == [2]
+    for side in (g, g["mirrored"]):
+        assert sum(side["outcomes_per_run"][0].values()) == CONFIG.num_envs
+    assert g["paper_suite"]["cases"] == ["beams"] and len(g["paper_suite"]["success_per_run"]) == 1
+    assert [[c["case"] for c in cases] for cases in g["paper_per_run"]] == [["beams"]]
+    curve = R.learning_curve(serial)
+    np.testing.assert_array_equal(curve[CONFIG.env.learner.temperature]["trials"], [1, 2])
+    T.TrainConfig.from_json(serial["config"])  # evaluate --run reads it
+    (tmp_path / R.RESULTS_FILE).write_text(json.dumps(serial))
+    (row,) = report.run_rows(
+        tmp_path, report.load_results(tmp_path)
+    )  # the docs' tables read it too
+    assert row["trials"] == 2 and row["paper"][1] == 1 and row["side"][1] == CONFIG.num_envs
 
 
 def test_greedy_summary_by_hand():

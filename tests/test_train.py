@@ -329,7 +329,8 @@ def test_cli_runs_end_to_end(tmp_path):
     out = tmp_path / "run"
     # CONFIG's program (2 robots, 0.9 s trials): compiled once for the module, by full_run.
     r = run_cli(
-        *("--num-envs", "2", "--trials", "3", "--max-trial-time", "0.9", "--chunk-decisions", "3"),
+        *("--backend", "mjx", "--num-envs", "2", "--trials", "3", "--max-trial-time", "0.9"),
+        *("--chunk-decisions", "3"),
         *("--out", str(out)),
     )
     assert r.returncode == 0, r.stderr[-2000:]

@@ -39,6 +39,7 @@ from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
 
 SCHEDULES = ("flow", "rounds")  # TrainConfig.schedule
+BACKENDS = ("mjx", "serial")  # TrainConfig.backend
 FLOW, ROUNDS, ONCE = range(3)  # the chunk's mode (traced)
 NOT_STARTED = -1  # EnvState.outcome of a robot that waits for its first trial
 
@@ -55,8 +56,13 @@ class TrainConfig:
     schedule: str = "flow"  # SCHEDULES
     eval_every: int = 0  # chunks between greedy evaluations; 0: only at the end
     checkpoint_every: int = 1  # chunks between checkpoints
+    # The trainer that runs it: "mjx" (num_envs robots in chunks of decisions, this module) or
+    # "serial" (one robot in C MuJoCo, wheelleg_mjx.serial: num_envs 1, a chunk is one trial).
+    backend: str = "mjx"
 
     def __post_init__(self):
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         for name in ("num_envs", "trials", "chunk_decisions", "checkpoint_every"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) > 0):
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")

@@ -114,11 +114,12 @@ class DecisionPrinter:
 # ----------------------------------------------------------------------------- checkpoints
 
 
-def checkpointer(out: pathlib.Path):
-    """The orbax manager of ``out``'s checkpoint folder (the last two kept)."""
+def checkpointer(out: pathlib.Path, max_to_keep: int | None = 2):
+    """The orbax manager of ``out``'s checkpoint folder (the last ``max_to_keep`` kept; None:
+    all)."""
     import orbax.checkpoint as ocp
 
-    options = ocp.CheckpointManagerOptions(max_to_keep=2, create=True)
+    options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
     return ocp.CheckpointManager((pathlib.Path(out) / CHECKPOINT_DIR).resolve(), options=options)
 
 
@@ -137,10 +138,11 @@ def save_checkpoint(mngr, ts: TrainState, robots: Robots | None = None, step: in
 
 
 def restore_checkpoint(
-    out: pathlib.Path, template: TrainState, robots: Robots
-) -> tuple[TrainState, Robots]:
+    out: pathlib.Path, template: TrainState, robots: Robots | None = None
+) -> tuple[TrainState, Robots | None]:
     """The last checkpoint in ``out``, shaped as ``template`` and ``robots``; UsageError if
-    there is none or it cannot be read."""
+    there is none or it cannot be read. Without ``robots`` (a serial run's checkpoints, which
+    hold none) only the learner's state is read, and None is returned for the robots."""
     import orbax.checkpoint as ocp
 
     if not (out / CHECKPOINT_DIR).is_dir():
@@ -150,7 +152,9 @@ def restore_checkpoint(
         step = mngr.latest_step()
         if step is None:
             raise UsageError(f"--resume {out}: no checkpoint in {out / CHECKPOINT_DIR}")
-        tree = {**template._asdict(), "robots": [x for x in jax.tree.leaves(robots) if x.size]}
+        tree = template._asdict()
+        if robots is not None:
+            tree["robots"] = [x for x in jax.tree.leaves(robots) if x.size]
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
         restored = mngr.restore(step, args=ocp.args.StandardRestore(abstract))
     except UsageError:
@@ -158,10 +162,12 @@ def restore_checkpoint(
     except Exception as e:  # orbax raises many kinds on a damaged folder
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise UsageError(f"--resume {out}: cannot read the checkpoint ({first[:160]})") from None
-    saved = iter(restored.pop("robots"))
+    saved = iter(restored.pop("robots", []))
     ts = TrainState(**restored)
     if not bool(jnp.all(jnp.isfinite(ts.weights))):
         raise UsageError(f"--resume {out}: the checkpoint's weights are not finite")
+    if robots is None:
+        return ts, None
     leaves = [next(saved) if x.size else x for x in jax.tree.leaves(robots)]
     return ts, jax.tree.unflatten(jax.tree.structure(robots), leaves)
 
