@@ -131,6 +131,16 @@ def test_chunks_of_flowing_trials_are_read_with_the_rows_of_finished_runs_left_o
     assert [(r["successes"], r["trials"]) for r in got] == [(2, 4), (0, 2)]
 
 
+def test_caption_names_the_trainer():
+    """A serial reproduction, flowing trials and the rounds (of old files too) by their names."""
+    serial = {"config": {"num_envs": 1, "backend": "serial"}, "device": "cpu"}
+    assert "the serial trainer (one robot in C MuJoCo)" in report._caption("s", serial)
+    flow = {"config": {"num_envs": 256, "schedule": "flow", "backend": "mjx"}}
+    assert "256 robots, flowing trials" in report._caption("f", flow)
+    for config in ({"num_envs": 8, "schedule": "rounds"}, {"num_envs": 8, "rounds_per_call": 1}):
+        assert "8 robots a round" in report._caption("r", {"config": config})
+
+
 def _damaged(tmp_path: pathlib.Path, what: str) -> list[str]:
     folder = tmp_path / what
     folder.mkdir()

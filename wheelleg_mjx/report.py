@@ -282,7 +282,11 @@ def _caption(name: str, results: dict[str, Any]) -> str:
     words = [f"`{name}`"]
     if results.get("device"):
         words.append(results["device"])
-    if config.get("num_envs"):
+    if config.get("backend") == "serial":
+        words.append("the serial trainer (one robot in C MuJoCo)")
+    elif config.get("num_envs") and config.get("schedule") == "flow":
+        words.append(f"{config['num_envs']} robots, flowing trials")
+    elif config.get("num_envs"):  # the rounds schedule, and the files of round trainers
         words.append(f"{config['num_envs']} robots a round")
     greedy = results.get("greedy") or {}
     if greedy.get("yaws"):
