@@ -23,7 +23,7 @@ from wheelleg_mjx import serial as S
 from wheelleg_mjx import serial_reproduce as SR
 from wheelleg_mjx import train as T
 from wheelleg_mjx.policy import load_policy
-from wheelleg_mjx.rollout import RoundMetrics, TrainState
+from wheelleg_mjx.rollout import ChunkMetrics, TrainState
 
 LEARNER = dataclasses.replace(E.EnvConfig().learner, max_trial_time=0.9)
 ENV = dataclasses.replace(E.EnvConfig(), learner=LEARNER)
@@ -48,8 +48,9 @@ def test_run_folder_holds_what_train_writes(straight):
     assert CONFIG.backend == "serial" and CONFIG.num_envs == 1
     rows = [json.loads(x) for x in _lines(out / T.METRICS_FILE)]
     # The MJX runner's keys, from its own row writer.
-    ones = RoundMetrics(*(np.ones(n, int) for n in (1, 6, 1, 1, 7, 7, 1, 1, 1, 1, 1)))
-    keys = set(runner.metrics_row("train", trainer.state, jax.tree.map(np.squeeze, ones), 1, 1))
+    ones = ChunkMetrics(*(np.ones(n, int) for n in (1, 6, 1, 1, 7, 7, 1, 1, 1, 1, 1, 1)))
+    row = runner.metrics_row("train", trainer.state, jax.tree.map(np.squeeze, ones), 1, CONFIG)
+    keys = set(row)
     assert [r["kind"] for r in rows] == ["train", "train"] and set(rows[0]) == keys
     assert [(r["trials_done"], r["trials"]) for r in rows] == [(2, 2), (4, 2)]
     assert rows[1]["alpha"] == pytest.approx(0.5 * 0.997**4, rel=1e-5)
@@ -83,7 +84,7 @@ def _same_run(a, b):
     lp = ENV.learner
     w = E.initial_weights(ENV, nrbf.make_grid(lp.force_scale).centres.shape[0])
     template = TrainState(w, nrbf.make_optimizer(lp).init(w), 0, jax.random.PRNGKey(0), 0)
-    sa, sb = (runner.restore_checkpoint(x, template) for x in (a, b))
+    sa, sb = (runner.restore_checkpoint(x, template)[0] for x in (a, b))
     for name, x, y in zip(sa._fields, sa, sb, strict=True):
         for u, v in zip(jax.tree.leaves(x), jax.tree.leaves(y), strict=True):
             np.testing.assert_array_equal(np.asarray(u), np.asarray(v), err_msg=name)

@@ -53,7 +53,7 @@ from wheelleg_mjx.cli import (
 from wheelleg_mjx.model import LEG_NAMES, scenes
 from wheelleg_mjx.params import LearnerParams
 from wheelleg_mjx.policy import POLICY_FILENAME, save_policy
-from wheelleg_mjx.rollout import RoundMetrics, TrainConfig, TrainState
+from wheelleg_mjx.rollout import ChunkMetrics, TrainConfig, TrainState
 
 
 class StepInfo(NamedTuple):
@@ -298,7 +298,7 @@ class SerialTrainer:
     (:func:`wheelleg_mjx.env.trial_outcome`) and learner (:func:`wheelleg_mjx.nrbf.select_actions`,
     :func:`wheelleg_mjx.nrbf.q_learning_step`) as the MJX trainer with one environment; only the
     physics engine and the Python loop around it differ. Its state (:attr:`state`) is a
-    :class:`wheelleg_mjx.rollout.TrainState` whose round counts trials; :func:`train` runs it
+    :class:`wheelleg_mjx.rollout.TrainState` whose chunk counts trials; :func:`train` runs it
     into a run folder.
     """
 
@@ -319,7 +319,7 @@ class SerialTrainer:
 
     @property
     def state(self) -> TrainState:
-        """The learner's state as the MJX trainer's checkpoints hold it (round: trials)."""
+        """The learner's state as the MJX trainer's checkpoints hold it (chunk: trials)."""
         n = jnp.int32(self.trials_done)
         return TrainState(self.weights, self.opt_state, n, self.key, n)
 
@@ -443,7 +443,7 @@ EVAL_TRIAL_TIME = LearnerParams().max_trial_time  # s: the greedy evaluations' t
 def serial_config(
     env: E.EnvConfig, trials: int, seed: int, checkpoint_every: int = CHECKPOINT_EVERY
 ) -> TrainConfig:
-    """The :class:`TrainConfig` of a serial run: one robot, a round is one trial."""
+    """The :class:`TrainConfig` of a serial run: one robot, a chunk is one trial."""
     return TrainConfig(
         env=env,
         num_envs=1,
@@ -455,17 +455,16 @@ def serial_config(
 
 
 class _Block:
-    """The metrics of the trials since the last checkpoint, as a :class:`RoundMetrics`."""
+    """The metrics of the trials since the last checkpoint, as a :class:`ChunkMetrics`."""
 
     def __init__(self) -> None:
         self.stats: list[TrialStats] = []
         self.start = time.perf_counter()
-        self.steps = 0
 
-    def metrics(self, alpha: float) -> RoundMetrics:
+    def metrics(self, alpha: float) -> ChunkMetrics:
         st = self.stats
         outcomes = np.bincount([x.outcome for x in st], minlength=len(E.OUTCOME_NAMES))
-        return RoundMetrics(
+        return ChunkMetrics(
             trials=len(st),
             outcomes=outcomes,
             reward_sum=sum(x.reward_sum for x in st),
@@ -477,6 +476,7 @@ class _Block:
             alpha=alpha,
             final_outcomes=np.asarray([x.outcome for x in st]),
             decisions=sum(x.decisions for x in st),
+            running=sum(x.decisions for x in st),  # one robot, running in every decision
         )
 
 
@@ -531,7 +531,7 @@ def train(
         if resume:
             for tmp in (out / runner.CHECKPOINT_DIR).glob("*.orbax-checkpoint-tmp*"):
                 shutil.rmtree(tmp, ignore_errors=True)  # a save the kill cut short
-            trainer.load_state(runner.restore_checkpoint(out, trainer.state))
+            trainer.load_state(runner.restore_checkpoint(out, trainer.state)[0])
             done = trainer.trials_done
             rows = _read_jsonl(trials_file)[:done]
             if len(rows) != done:
@@ -572,7 +572,6 @@ def train(
         k = trainer.trials_done
         counts[res["outcome"]] += 1
         block.stats.append(trainer.last)
-        block.steps += trainer.last.decisions * config.env.physics_steps_per_decision
         elapsed = time.perf_counter() - start
         left = elapsed / (k - first) * (n - k)
         log(
@@ -590,9 +589,7 @@ def train(
         if k % config.checkpoint_every == 0 or k >= n:
             seconds = time.perf_counter() - block.start
             alpha = float(nrbf.alpha_schedule(lp)(k))
-            m = runner.metrics_row(
-                "train", trainer.state, block.metrics(alpha), seconds, block.steps
-            )
+            m = runner.metrics_row("train", trainer.state, block.metrics(alpha), seconds, config)
             with open(out / runner.METRICS_FILE, "a") as f:
                 f.write(json.dumps(m) + "\n")
             runner.save_checkpoint(mngr, trainer.state, step=k)
@@ -619,7 +616,7 @@ def eval_config(env: E.EnvConfig, trial_time: float, mirror: bool = False) -> E.
 
 def greedy_training_track(weights: Any, env: E.EnvConfig, yaws: Sequence[float]) -> dict[str, Any]:
     """The greedy policy of ``weights`` (t = 0, no learning) on the training track of ``env``
-    at each of ``yaws``, as the MJX trainer's evaluation round runs it (:func:`eval_config`
+    at each of ``yaws``, as the MJX trainer's greedy evaluation runs it (:func:`eval_config`
     gives the trial time and the side).
 
     Returns per yaw: ``outcomes`` (names), ``progress_m`` (furthest x), and in all:

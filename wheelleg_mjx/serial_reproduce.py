@@ -10,11 +10,11 @@ a time. Each writes a full run folder, ``DIR/seed-S`` (``DIR/seed-S-tT`` with se
 temperatures), as ``train --backend serial --out`` does, so that ``evaluate``, ``fig6`` and
 ``render --run`` read it. The same process then runs the run's greedy policy on the training
 track at :data:`EVAL_YAWS` evenly spaced yaws in [0, yaw_max] on both mirror sides (as the
-MJX trainer's evaluation round) and on the paper's 14 cases
+MJX trainer's greedy evaluation) and on the paper's 14 cases
 (:func:`wheelleg_mjx.evaluate.paper_suite`), ``--eval-trial-time`` seconds each, and writes
 them to the folder's ``greedy.json``. This process prints the runs' progress and writes
 ``DIR/results.json`` with the keys of the MJX backend's (:mod:`wheelleg_mjx.reproduce`; a
-round there is a block of ``--checkpoint-every`` trials here) plus the paper suite's, and
+chunk there is a block of ``--checkpoint-every`` trials here) plus the paper suite's, and
 the learning curve. ``--resume DIR`` skips the runs that finished and continues the others
 from their last checkpoint.
 """
@@ -179,14 +179,14 @@ def _side_summary(sides: list[dict[str, Any]], yaw_max: float) -> dict[str, Any]
 def summarise(
     base: dict[str, Any], folders: Sequence[pathlib.Path], yaw_max: float
 ) -> dict[str, Any]:
-    """``results.json`` from the run folders: ``base`` (config, runs, ...) with ``rounds`` (the
+    """``results.json`` from the run folders: ``base`` (config, runs, ...) with ``chunks`` (the
     blocks of trials every run has finished) and, once every run has, ``greedy``."""
     results = dict(base)
     rows = [
         [r for r in serial_rows(f / runner.METRICS_FILE) if r["kind"] == "train"] for f in folders
     ]
     blocks = min(len(r) for r in rows)
-    results["rounds"] = [
+    results["chunks"] = [
         {
             "per_run": [r[i] for r in rows],
             "seconds": max(r[i]["seconds"] for r in rows),  # the slowest run's block
@@ -254,7 +254,7 @@ def base_results(
         "jobs": jobs,
         "run_folders": [f.name for f in folders],
         "eval_trial_time": eval_trial_time,
-        "rounds": [],
+        "chunks": [],
     }
 
 

@@ -1,7 +1,7 @@
 """``python -m wheelleg_mjx.train``: the command line of one training run.
 
 Maps the flags onto a :class:`wheelleg_mjx.rollout.TrainConfig` and runs one of two backends.
-``mjx`` (:func:`wheelleg_mjx.runner.train`): the jitted round of parallel trials is
+``mjx`` (:func:`wheelleg_mjx.runner.train`): the jitted chunk of flowing trials is
 :mod:`wheelleg_mjx.rollout`'s, the loop, metrics and checkpoints :mod:`wheelleg_mjx.runner`'s.
 ``serial`` (:func:`wheelleg_mjx.serial.train`): one robot in C MuJoCo, one trial after another,
 the paper's setting, then its greedy policy on the paper's 14 cases. ``auto`` (the default)
@@ -28,7 +28,7 @@ from wheelleg_mjx.cli import (
     learner_flags_error,
     max_trial_time_error,
 )
-from wheelleg_mjx.rollout import TrainConfig
+from wheelleg_mjx.rollout import SCHEDULES, TrainConfig
 from wheelleg_mjx.runner import CHECKPOINT_DIR, CONFIG_FILE, METRICS_FILE, UsageError, train
 
 __all__ = [
@@ -81,23 +81,25 @@ def parser(default_backend: str = "auto") -> argparse.ArgumentParser:
         "--backend",
         choices=BACKENDS,
         default=default_backend,
-        help="mjx: --num-envs robots per round in MJX; serial: one robot in C MuJoCo, one "
-        "trial after another (the paper's setting), then its greedy policy on the paper's 14 "
-        "cases; auto: mjx where JAX finds an accelerator, else serial "
+        help="mjx: --num-envs robots in MJX, their trials flowing in chunks of decisions; "
+        "serial: one robot in C MuJoCo, one trial after another (the paper's setting), then its "
+        "greedy policy on the paper's 14 cases; auto: mjx where JAX finds an accelerator, else "
+        "serial "
         f"(default {default_backend or 'mjx'})",
     )
     p.add_argument(
         "--num-envs",
         type=int,
         default=d.num_envs,
-        help=f"robots simulated in parallel, one trial each per round (default {d.num_envs})",
+        help=f"robots simulated in parallel, each starting its next trial as soon as one "
+        f"ends (default {d.num_envs})",
     )
     p.add_argument(
         "--trials",
         type=int,
         default=d.trials,
-        help=f"training trials in all; mjx: rounded up to whole rounds "
-        f"(default {d.trials}, as in the paper)",
+        help=f"completed training trials; mjx: the run stops after the chunk in which the "
+        f"count reaches it (default {d.trials}, as in the paper)",
     )
     p.add_argument("--seed", type=int, default=d.seed, help="PRNG seed (default 0)")
     p.add_argument(
@@ -123,23 +125,31 @@ def parser(default_backend: str = "auto") -> argparse.ArgumentParser:
         help=f"step yaw drawn in [0, YAW_MAX] degrees (default {d.env.yaw_max})",
     )
     p.add_argument(
-        "--rounds-per-call",
+        "--chunk-decisions",
         type=int,
-        default=d.rounds_per_call,
-        help="rounds scanned inside one jitted call (default 1: report each round)",
+        default=d.chunk_decisions,
+        help=f"300 ms decisions per jitted call, each call reported and checkpointed "
+        f"(default {d.chunk_decisions}: 15 s of every robot's trials)",
+    )
+    p.add_argument(
+        "--schedule",
+        choices=SCHEDULES,
+        default=d.schedule,
+        help="flow: a robot starts its next trial at the decision after its trial ends "
+        "(default); rounds: ended robots wait until every robot's trial has ended",
     )
     p.add_argument(
         "--eval-every",
         type=int,
         default=0,
-        help="rounds between greedy evaluations (default 0: only at the end)",
+        help="chunks between greedy evaluations (default 0: only at the end)",
     )
     p.add_argument(
         "--checkpoint-every",
         type=int,
         default=None,
         metavar="K",
-        help=f"mjx: rounds between checkpoints, the last two kept (default 1); serial: trials "
+        help=f"mjx: chunks between checkpoints, the last two kept (default 1); serial: trials "
         f"between checkpoints, all kept (default {CHECKPOINT_EVERY})",
     )
     p.add_argument(
@@ -160,7 +170,7 @@ def config_from_args(args: argparse.Namespace, backend: str = "mjx") -> TrainCon
     for flag, value in (
         ("--num-envs", args.num_envs),
         ("--trials", args.trials),
-        ("--rounds-per-call", args.rounds_per_call),
+        ("--chunk-decisions", args.chunk_decisions),
         ("--checkpoint-every", 1 if args.checkpoint_every is None else args.checkpoint_every),
     ):
         if value <= 0:
@@ -185,7 +195,8 @@ def config_from_args(args: argparse.Namespace, backend: str = "mjx") -> TrainCon
             num_envs=args.num_envs,
             trials=args.trials,
             seed=args.seed,
-            rounds_per_call=args.rounds_per_call,
+            chunk_decisions=args.chunk_decisions,
+            schedule=args.schedule,
             eval_every=args.eval_every,
             checkpoint_every=1 if args.checkpoint_every is None else args.checkpoint_every,
         )
@@ -200,7 +211,8 @@ def serial_warning(args: argparse.Namespace) -> str | None:
         flag
         for flag, name in (
             ("--num-envs", "num_envs"),
-            ("--rounds-per-call", "rounds_per_call"),
+            ("--chunk-decisions", "chunk_decisions"),
+            ("--schedule", "schedule"),
             ("--eval-every", "eval_every"),
         )
         if getattr(args, name) != getattr(d, name)
