@@ -176,6 +176,26 @@ def main(argv: list[str] | None = None) -> int:
         "rows": [],
     }
     print(f"device: {device}", flush=True)
+    measure(
+        env,
+        sizes,
+        args,
+        chosen,
+        result,
+        save=lambda: args.out.write_text(json.dumps(result, indent=2)),
+    )
+    print(table(result))
+    return 0
+
+
+def measure(env: E.Env, sizes: list[int], args, chosen: list[str], result: dict, save) -> dict:
+    """Every size's stages into ``result["rows"]``, ``save()`` after each stage.
+
+    ``args`` gives ``warmup``, ``steps`` and ``repeats`` (the flags of :func:`main`);
+    ``chosen`` names the stages to time (of :data:`STAGE_NAMES`; it must hold mjx.step, which
+    the shares are of).
+    """
+    result.setdefault("rows", [])
     for b in sizes:
         states = warm_states(env, b, args.warmup)
         contacts = int(jnp.sum(states.data._impl.contact.dist < 0))
@@ -191,13 +211,12 @@ def main(argv: list[str] | None = None) -> int:
                 f"(compile {r['compile_s']:.1f} s)",
                 flush=True,
             )
-            args.out.write_text(json.dumps(result, indent=2))
+            save()
         whole = row["stages"]["mjx.step"]["step_ms"]
         for r in row["stages"].values():
             r["share_of_mjx_step"] = r["step_ms"] / whole
-        args.out.write_text(json.dumps(result, indent=2))
-    print(table(result))
-    return 0
+        save()
+    return result
 
 
 def table(result: dict) -> str:

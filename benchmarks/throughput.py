@@ -33,6 +33,7 @@ import os
 import pathlib
 import sys
 import time
+from collections.abc import Callable, Sequence
 
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
@@ -310,6 +311,64 @@ def derive(rows: list[dict], config: E.EnvConfig) -> None:
             r["fraction_of_replay_ceiling"] = sps / replay[r["num_envs"]]
 
 
+def measure(
+    config: E.EnvConfig,
+    sizes: Sequence[int],
+    serial_trials: int,
+    ceiling: bool = True,
+    on_row: Callable[[list[dict]], None] | None = None,
+) -> list[dict]:
+    """Every measurement of one run, in order: the serial rows (:func:`bench_serial`, with
+    ``serial_trials`` ≥ 1), then at each batch size the MJX trainer and, with ``ceiling``, both
+    bare-physics ceilings, until device memory runs out (an ``error`` row says where).
+
+    ``on_row(rows)`` is called after each row, so that a sweep cut short still leaves what it
+    measured. Returns the rows of :func:`_row`; :func:`derive` adds the ratios.
+    """
+    rows: list[dict] = []
+    if serial_trials:
+        rows.extend(bench_serial(config, serial_trials))
+        for r in rows:
+            print(
+                f"  {r['name']}: {r['steps_per_s']:.3g} steps/s, "
+                f"{r['fraction_of_bare_mj_step']:.0%} of bare mj_step",
+                flush=True,
+            )
+        if on_row is not None:
+            on_row(rows)
+    for b in sizes:
+        weights = nrbf.init_weights()  # replaced by the trainer's, once it has run at b
+        for name in ("MJX trainer", "bare mjx.step", "bare mjx.step, replay"):
+            if name != "MJX trainer" and not ceiling:
+                continue
+            try:
+                if name == "MJX trainer":
+                    row, weights = bench_trainer(config, b)
+                elif name == "bare mjx.step":
+                    row = bench_ceiling(config, b)
+                else:
+                    row = bench_replay_ceiling(config, b, weights)
+                rows.append(row)
+                if "error" in row:
+                    print(f"  {name} @ {b}: {row['error']}", flush=True)
+                    continue
+                print(
+                    f"  {name} @ {b}: {row['steps_per_s']:.3g} steps/s "
+                    f"(compile {row['compile_s']:.0f} s)",
+                    flush=True,
+                )
+            except Exception as e:  # noqa: BLE001 - report where memory stops the sweep
+                if not _is_oom(e):
+                    raise
+                rows.append({"name": name, "num_envs": b, "error": "out of device memory"})
+                print(f"  {name} @ {b}: out of device memory; stopping the sweep", flush=True)
+                return rows
+            finally:
+                if on_row is not None:
+                    on_row(rows)
+    return rows
+
+
 def table(rows: list[dict]) -> str:
     head = (
         f"{'what':26s} {'envs':>6s} {'compile s':>9s} {'steps/s':>11s} {'decisions/s':>11s} "
@@ -475,9 +534,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{config.decisions_per_trial} decisions of {config.physics_steps_per_decision} steps",
         flush=True,
     )
-    rows: list[dict] = []
 
-    def save() -> None:
+    def save(rows: list[dict]) -> None:
         """Write what has been measured so far: a sweep cut short still leaves its rows."""
         derive(rows, config)
         result = {
@@ -496,50 +554,13 @@ def main(argv: list[str] | None = None) -> int:
         }
         args.out.write_text(json.dumps(result, indent=2))
 
-    if args.serial_trials:
-        rows.extend(bench_serial(config, args.serial_trials))
-        for r in rows:
-            print(
-                f"  {r['name']}: {r['steps_per_s']:.3g} steps/s, "
-                f"{r['fraction_of_bare_mj_step']:.0%} of bare mj_step",
-                flush=True,
-            )
-        save()
-    if args.serial_only:
-        sizes = []
-    out_of_memory = False
-    for b in sizes:
-        if out_of_memory:
-            break
-        weights = nrbf.init_weights()  # replaced by the trainer's, once it has run at b
-        for name in ("MJX trainer", "bare mjx.step", "bare mjx.step, replay"):
-            if name != "MJX trainer" and args.no_ceiling:
-                continue
-            try:
-                if name == "MJX trainer":
-                    row, weights = bench_trainer(config, b)
-                elif name == "bare mjx.step":
-                    row = bench_ceiling(config, b)
-                else:
-                    row = bench_replay_ceiling(config, b, weights)
-                rows.append(row)
-                if "error" in row:
-                    print(f"  {name} @ {b}: {row['error']}", flush=True)
-                    continue
-                print(
-                    f"  {name} @ {b}: {row['steps_per_s']:.3g} steps/s "
-                    f"(compile {row['compile_s']:.0f} s)",
-                    flush=True,
-                )
-            except Exception as e:  # noqa: BLE001 - report where memory stops the sweep
-                if not _is_oom(e):
-                    raise
-                rows.append({"name": name, "num_envs": b, "error": "out of device memory"})
-                print(f"  {name} @ {b}: out of device memory; stopping the sweep", flush=True)
-                out_of_memory = True
-                break
-            finally:
-                save()
+    rows = measure(
+        config,
+        [] if args.serial_only else sizes,
+        args.serial_trials,
+        ceiling=not args.no_ceiling,
+        on_row=save,
+    )
     print(table(rows))
     png = args.out.with_suffix(".png")
     print(f"wrote {args.out}" + (f" and {png}" if plot(rows, png, device) else " (no matplotlib)"))

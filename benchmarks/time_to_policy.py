@@ -84,8 +84,12 @@ def greedy_success(programs: Programs, ts: R.TrainState) -> float:
     return float(outcomes[E.SUCCESS]) / float(np.asarray(m.trials[0]))
 
 
-def time_one_seed(programs: Programs, env: E.EnvConfig, seed: int, args) -> dict:
-    """Train one seed until the greedy policy meets the target; the wall-time record."""
+def time_one_seed(programs: Programs, env: E.EnvConfig, seed: int, args, on_eval=None) -> dict:
+    """Train one seed until the greedy policy meets the target; the wall-time record.
+
+    ``args`` gives ``max_trials`` and ``target``; ``on_eval(evaluations)`` is called after each
+    greedy evaluation with the evaluations so far.
+    """
     ts = R.init_train_state(programs.train, seed)
     temperature = jnp.float32(env.learner.temperature)
     t0 = time.perf_counter()
@@ -101,6 +105,8 @@ def time_one_seed(programs: Programs, env: E.EnvConfig, seed: int, args) -> dict
             f"{elapsed + programs.compile_s:.1f} s",
             flush=True,
         )
+        if on_eval is not None:
+            on_eval(evals)
         if success >= args.target:
             reached = elapsed
             break
@@ -233,6 +239,20 @@ def main(argv: list[str] | None = None) -> int:
         args.out.write_text(json.dumps(result, indent=2))
 
     print(f"device: {device}; target {args.target:.0%} of {args.eval_yaws} yaws", flush=True)
+    measure(env, sizes, args, result, save)
+    print(table(result))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def measure(env: E.EnvConfig, sizes: list[int], args, result: dict, save) -> dict:
+    """Every size's seeds, then the serial baseline, into ``result`` (``sizes``, ``serial``).
+
+    ``args`` gives ``seeds``, ``eval_yaws``, ``max_trials``, ``target`` and ``serial_trials``
+    (the flags of :func:`main`); ``save()`` is called after each greedy evaluation, so that a
+    run cut short keeps what it measured (the seed under way as ``partial_run``).
+    """
+    result.setdefault("sizes", [])
     for b in sizes:
         programs = compile_programs(env, b, args.eval_yaws, args.max_trials)
         print(f"  {b} robots: compiled in {programs.compile_s:.1f} s", flush=True)
@@ -240,7 +260,13 @@ def main(argv: list[str] | None = None) -> int:
         entry = {"num_envs": b, "compile_s": programs.compile_s, "runs": runs}
         result["sizes"].append(entry)
         for seed in range(args.seeds):
-            runs.append(time_one_seed(programs, env, seed, args))
+
+            def on_eval(evals, seed=seed, entry=entry):
+                entry["partial_run"] = {"seed": seed, "evaluations": evals}
+                save()
+
+            runs.append(time_one_seed(programs, env, seed, args, on_eval))
+            entry.pop("partial_run", None)
             entry.update(summarise(runs))
             save()
     needed = [e["median_trials"] for e in result["sizes"] if e["median_trials"] is not None]
@@ -249,9 +275,7 @@ def main(argv: list[str] | None = None) -> int:
             env, args.serial_trials, args.eval_yaws, min(needed) if needed else None
         )
         save()
-    print(table(result))
-    print(f"wrote {args.out}")
-    return 0
+    return result
 
 
 def table(result: dict) -> str:
