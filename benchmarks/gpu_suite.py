@@ -234,7 +234,7 @@ class Settings:
     @property
     def throughput(self) -> tuple[list[int], float, int]:
         """Sizes, trial time (s), timed serial trials."""
-        return ([1], 0.6, 1) if self.quick else ([16384], 1.5, 1)
+        return ([2], 0.9, 1) if self.quick else ([16384], 1.5, 1)  # quick: train's program
 
     @property
     def step_latency(self) -> types.SimpleNamespace:
@@ -245,7 +245,7 @@ class Settings:
     @property
     def precision(self) -> tuple[int, float]:
         """Robots and trial time (s)."""
-        return (1, 0.6) if self.quick else (16384, 1.5)
+        return (2, 0.9) if self.quick else (16384, 1.5)  # quick: train's program
 
     def set_flags(self) -> str:
         return "".join(f" --set {shlex.quote(s)}" for s in self.sets)
@@ -915,6 +915,7 @@ class Recorder:
         self.payload: dict = {}
         self.poll_fn: Callable[[], dict] | None = None
         self.started = time.monotonic()
+        self.cpu0 = time.process_time()
 
     @property
     def path(self) -> pathlib.Path:
@@ -945,6 +946,7 @@ class Recorder:
             "suite_command": shlex.join([sys.executable, *s.argv]),
             "estimate_s": self.estimate_s,
             "wall_s": time.monotonic() - self.started,
+            "cpu_s": time.process_time() - self.cpu0,  # this process's threads, all cores
             "result": payload,
         }
         if error:

@@ -15,7 +15,8 @@ def configure_jax() -> None:
       equations. It costs about 1% of the trainer's speed, within run-to-run noise: 2.28 M
       physics steps/s against 2.30 M with JAX's default precision, 16,384 robots on an NVIDIA
       H100 on 2026-12-13 (``benchmarks/results/h100-2026-12-13-s3-knobs.jsonl``, that day's
-      physics settings; docs/decisions.md).
+      physics settings; docs/decisions.md). Stale: measured before the calibration;
+      ``benchmarks/gpu_suite.py --only precision`` measures it again.
     """
     import jax
 
