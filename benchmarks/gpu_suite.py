@@ -237,10 +237,19 @@ class Settings:
         return ([2], 0.9, 1) if self.quick else ([16384], 1.5, 1)  # quick: train's program
 
     @property
+    def throughput_ceilings(self) -> bool:
+        """Quick: no ceilings (three compiles; tests/test_benchmark.py runs them)."""
+        return not self.quick
+
+    @property
     def step_latency(self) -> types.SimpleNamespace:
-        if self.quick:
-            return types.SimpleNamespace(sizes=[2], steps=5, repeats=1, warmup=0.05)
-        return types.SimpleNamespace(sizes=[256, 1024, 4096], steps=50, repeats=3, warmup=2.0)
+        if self.quick:  # one stage: each costs a compile
+            return types.SimpleNamespace(
+                sizes=[2], steps=5, repeats=1, warmup=0.05, stages=["mjx.step"]
+            )
+        return types.SimpleNamespace(
+            sizes=[256, 1024, 4096], steps=50, repeats=3, warmup=2.0, stages=None
+        )
 
     @property
     def precision(self) -> tuple[int, float]:
@@ -611,7 +620,8 @@ def run_throughput(suite: Suite, rec: Recorder) -> dict:
         result["rows"] = rows
         rec.update(result)
 
-    rows = tp.measure(config, sizes, serial_trials, ceiling=True, on_row=save)
+    ceiling = suite.settings.throughput_ceilings
+    rows = tp.measure(config, sizes, serial_trials, ceiling=ceiling, on_row=save)
     print(tp.table(rows), flush=True)
     if suite.room_for_extra():
         png = suite.out / "throughput.png"
@@ -644,7 +654,8 @@ def run_step_latency(suite: Suite, rec: Recorder) -> dict:
     o = suite.settings.step_latency
     result: dict[str, Any] = {"warmup_s": o.warmup, "steps": o.steps, "repeats": o.repeats}
     env = E.make_env(suite.env_config())
-    sl.measure(env, o.sizes, o, list(sl.STAGE_NAMES), result, save=lambda: rec.update(result))
+    stages = o.stages or list(sl.STAGE_NAMES)
+    sl.measure(env, o.sizes, o, stages, result, save=lambda: rec.update(result))
     print(sl.table(result), flush=True)
     return result
 
@@ -726,17 +737,19 @@ def _ttp_command(s: Settings) -> str:
 
 def _throughput_command(s: Settings) -> str:
     sizes, trial_s, serial = s.throughput
+    ceiling = "" if s.throughput_ceilings else " --no-ceiling"
     return (
         f"python3 benchmarks/throughput.py --sizes {','.join(map(str, sizes))} "
-        f"--trial-time {trial_s:g} --serial-trials {serial}{s.set_flags()}"
+        f"--trial-time {trial_s:g} --serial-trials {serial}{ceiling}{s.set_flags()}"
     )
 
 
 def _step_latency_command(s: Settings) -> str:
     o = s.step_latency
+    stages = f" --stages {','.join(o.stages)}" if o.stages else ""
     return (
         f"python3 benchmarks/step_latency.py --sizes {','.join(map(str, o.sizes))} "
-        f"--steps {o.steps} --repeats {o.repeats} --warmup {o.warmup:g}{s.set_flags()}"
+        f"--steps {o.steps} --repeats {o.repeats} --warmup {o.warmup:g}{stages}{s.set_flags()}"
     )
 
 
@@ -755,7 +768,9 @@ def _gpu_ttp(s: Settings) -> float:
 
 def _gpu_step_latency(s: Settings) -> float:
     o = s.step_latency
-    return estimate_step_latency(o.sizes, 7, o.steps, o.repeats, o.warmup)
+    return estimate_step_latency(
+        o.sizes, len(o.stages) if o.stages else 7, o.steps, o.repeats, o.warmup
+    )
 
 
 MEASUREMENTS: tuple[Measurement, ...] = (
@@ -1184,6 +1199,10 @@ class Suite:
         from wheelleg_mjx import configure_jax
 
         configure_jax()
+        if self.settings.quick:  # toy sizes: compiling costs more than running unoptimised
+            import jax
+
+            jax.config.update("jax_disable_most_optimizations", True)
         self.card, self.versions = card_name(), versions()
         print(
             f"gpu_suite: {self.card}; {self._versions_line()}; {self.date}; budget "
@@ -1279,14 +1298,6 @@ class Suite:
         finally:
             with self.lock:
                 self.current = None
-            self._configure_jax_again()
-
-    @staticmethod
-    def _configure_jax_again() -> None:
-        """The package's JAX options, whatever a measurement changed."""
-        from wheelleg_mjx import configure_jax
-
-        configure_jax()
 
     def _poll(self) -> None:
         while True:
@@ -1342,7 +1353,9 @@ class Suite:
             lines.append(f"{name:<15} {wall} {p['estimate_s']:7.0f}  {result}")
         if self.serial is not None:
             lines.append(f"{'serial seeds':<15} {'':>7} {'':>7}  {self.serial.headline()}")
-        rest = [n for n, p in self.plan.items() if p["status"].startswith(("skipped", "not st"))]
+        rest = [
+            n for n, p in self.plan.items() if p["status"].startswith(("skipped", "not st", "cut"))
+        ]
         if rest:
             lines.append(f"next call: --only {','.join(rest)}")
         lines.append(
