@@ -15,13 +15,13 @@ name            what it runs (the same functions as the command)              GP
 learning        ``python -m wheelleg_mjx.reproduce --seeds 8 --num-envs 256``   560 s    45 s
                 (512 trials per run, then every greedy policy on both sides)
 train           ``python -m wheelleg_mjx.train --num-envs 256`` (the README)    310 s    20 s
-time_to_policy  ``benchmarks/time_to_policy.py --sizes 1024 --seeds 1            485 s    15 s
+time_to_policy  ``benchmarks/time_to_policy.py --sizes 1024 --seeds 1            490 s    15 s
                 --max-trials 2048 --serial-trials 3``
 evaluate        ``evaluate --backend mjx --suite paper`` for the rule, the      1200 s    25 s
                 committed serial policy (seed 1, 2026-12-17) and this call's     (120 s a
                 learned policy, one MJX program per scene, scene after scene     scene)
                 while the budget lasts
-throughput      ``benchmarks/throughput.py --sizes 16384 --trial-time 1.5        180 s    45 s
+throughput      ``benchmarks/throughput.py --sizes 16384 --trial-time 1.5        190 s    45 s
                 --serial-trials 1`` (trainer, both ceilings, the fused serial
                 trainer, bare ``mj_step``)
 step_latency    ``benchmarks/step_latency.py --sizes 256,1024,4096``             420 s    45 s
@@ -37,7 +37,7 @@ evaluation or stage program compiles in 15-45 s (24-32 s for the trainer, 13-16 
 ``mjx.step``, H100, 2026-12-13/14; 37-45 s for ``reproduce``'s stacked round). Each is
 computed from its settings by the ``estimate_*`` functions below. The quick ones were measured
 on a 2-core CPU with other jobs on both cores. ``--estimate NAME=S`` replaces one, ``--plan``
-prints the plan and runs nothing. At these estimates the whole list takes about 3,200 s of
+prints the plan and runs nothing. At these estimates the whole list takes about 3,300 s of
 GPU: the default budget runs ``learning`` alone, and the suite prints the ``--only`` list of
 what it skipped, for the next call.
 
@@ -61,6 +61,13 @@ The device command (benchmarks/RESULTS.md; the wheels of /work/shared/DEVICE.md 
 and the next calls the same with ``--only`` the list the previous one printed. On a CPU:
 
     python3 benchmarks/gpu_suite.py --quick --out /tmp/suite     # every measurement, toy size
+
+``--quick`` checks that every measurement runs and writes its file; its numbers mean nothing.
+It runs 2 robots (2 runs of 2 for ``learning``) in 0.9 s trials, with XLA's optimisations off
+(``jax_disable_most_optimizations``: compiling, not running, is what costs on a CPU), the
+throughput without its two ceilings and the step latency of ``mjx.step`` alone (each is one
+more compile; tests/test_benchmark.py runs them); its programs are shared where the sizes agree
+(train, time_to_policy, throughput and precision compile one training round).
 
 Files in ``--out``: at most 8 (what the device returns), names of letters, digits and ``._-``:
 ``<name>.json`` for each measurement that ran, ``serial_reproduce.json``, and the learning
@@ -776,7 +783,7 @@ def _gpu_step_latency(s: Settings) -> float:
 MEASUREMENTS: tuple[Measurement, ...] = (
     Measurement(
         "learning",
-        "the MJX trainer's learning over 8 seeds and every greedy policy on both sides",
+        "the MJX trainer's learning over its seeds, then each greedy policy on both sides",
         lambda s: "python -m wheelleg_mjx.reproduce " + shlex.join(s.learning_argv),
         lambda s: estimate_learning(
             _flag(s.learning_argv, "--seeds", 8),
@@ -1221,6 +1228,8 @@ class Suite:
         try:
             for i, m in enumerate(self.chosen):
                 self._one(m, first=i == 0)
+            with self.lock:
+                self.closing = True  # the limit no longer cuts: what is left ends by itself
             if self.serial is not None:
                 if self.serial.running() or self.serial.thread.is_alive():
                     print("serial seeds: waiting for them until the budget ends", flush=True)
@@ -1309,27 +1318,29 @@ class Suite:
 
     def _cut(self) -> None:
         """At --limit-s: keep what the running measurement has, stop the serial process,
-        print the table and end the process."""
-        with self.lock:
-            if self.closing:
-                return
-            self.closing = True
-            rec = self.current
-            if rec is not None:
-                name = rec.measurement.name
-                self.plan[name].update(
-                    status=f"cut at the {self.args.limit_s:.0f} s limit",
-                    wall_s=time.monotonic() - rec.started,
-                )
-                rec.refresh()
-                rec.update(rec.payload, status="cut")
-            for p in self.plan.values():
-                if p["status"] == "pending":
-                    p["status"] = "not started: the limit came first"
-        print(f"gpu_suite: the {self.args.limit_s:.0f} s limit; stopping", flush=True)
-        if self.serial is not None:
-            self.serial.stop()
-        print(self.table(), flush=True)
+        print the table and end the process (whatever goes wrong on the way)."""
+        try:
+            with self.lock:
+                if self.closing:
+                    return
+                self.closing = True
+                rec = self.current
+                for p in self.plan.values():
+                    if p["status"] == "pending":
+                        p["status"] = "not started: the limit came first"
+                if rec is not None:
+                    self.plan[rec.measurement.name].update(
+                        status=f"cut at the {self.args.limit_s:.0f} s limit",
+                        wall_s=time.monotonic() - rec.started,
+                    )
+                    rec.refresh()
+                    rec.update(rec.payload, status="cut")
+            print(f"gpu_suite: the {self.args.limit_s:.0f} s limit; stopping", flush=True)
+            if self.serial is not None:
+                self.serial.stop()
+            print(self.table(), flush=True)
+        except BaseException:  # noqa: BLE001 - the process must end here all the same
+            traceback.print_exc()
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(3)

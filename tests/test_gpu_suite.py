@@ -91,6 +91,32 @@ def test_out_holds_only_what_the_device_returns(quick_run):
     assert not any(n.startswith(".") for n in names)  # no temporary file left
 
 
+def test_the_limit_cuts_the_running_measurement_and_keeps_its_record(
+    gs, tmp_path, monkeypatch, capsys
+):
+    args = gs.parse_args(["--quick", "--only", "evaluate,train", "--out", str(tmp_path)])
+    suite = gs.Suite(args, ["benchmarks/gpu_suite.py"])
+    train = next(m for m in gs.MEASUREMENTS if m.name == "train")
+    rec = gs.Recorder(suite, train, 20.0)
+    rec.poll(lambda: {"rounds_done": 1})  # what the measurement has written so far
+    suite.current = rec
+    suite._mark("train", status="running")
+
+    def exit_(code):
+        raise SystemExit(code)
+
+    monkeypatch.setattr(gs.os, "_exit", exit_)
+    with pytest.raises(SystemExit) as e:
+        suite._cut()
+    assert e.value.code == 3
+    data = json.loads((tmp_path / "train.json").read_text())
+    assert data["status"] == "cut" and data["result"] == {"rounds_done": 1}
+    plan = data["suite"]["measurements"]
+    assert plan["train"]["status"] == "cut at the 580 s limit"
+    assert plan["evaluate"]["status"] == "not started: the limit came first"
+    assert "next call: --only train,evaluate" in capsys.readouterr().out
+
+
 def test_plan_orders_by_value_and_takes_estimates(gs, capsys):
     assert gs.main(["--plan", "--only", "precision,learning", "--estimate", "learning=12"]) == 0
     lines = capsys.readouterr().out.splitlines()
