@@ -12,21 +12,21 @@ equivalent stand-alone command and the numbers; a measurement still running at
 =============== ============================================================ ========= =====
 name            what it runs (the same functions as the command)              GPU est.  quick
 =============== ============================================================ ========= =====
-learning        ``python -m wheelleg_mjx.reproduce --seeds 8 --num-envs 256``   560 s    45 s
+learning        ``python -m wheelleg_mjx.reproduce --seeds 8 --num-envs 256``   560 s   140 s
                 (512 trials per run, then every greedy policy on both sides)
-train           ``python -m wheelleg_mjx.train --num-envs 256`` (the README)    310 s    20 s
-time_to_policy  ``benchmarks/time_to_policy.py --sizes 1024 --seeds 1            490 s    15 s
+train           ``python -m wheelleg_mjx.train --num-envs 256`` (the README)    310 s    45 s
+time_to_policy  ``benchmarks/time_to_policy.py --sizes 1024 --seeds 1            490 s    10 s
                 --max-trials 2048 --serial-trials 3``
-evaluate        ``evaluate --backend mjx --suite paper`` for the rule, the      1200 s    25 s
+evaluate        ``evaluate --backend mjx --suite paper`` for the rule, the      1200 s    35 s
                 committed serial policy (seed 1, 2026-12-17) and this call's     (120 s a
                 learned policy, one MJX program per scene, scene after scene     scene)
                 while the budget lasts
-throughput      ``benchmarks/throughput.py --sizes 16384 --trial-time 1.5        190 s    45 s
+throughput      ``benchmarks/throughput.py --sizes 16384 --trial-time 1.5        190 s    10 s
                 --serial-trials 1`` (trainer, both ceilings, the fused serial
                 trainer, bare ``mj_step``)
-step_latency    ``benchmarks/step_latency.py --sizes 256,1024,4096``             420 s    45 s
+step_latency    ``benchmarks/step_latency.py --sizes 256,1024,4096``             420 s    70 s
 precision       the trainer at 16,384 robots, 1.5 s trials, with
-                ``jax_default_matmul_precision`` highest (the package's) and     90 s    15 s
+                ``jax_default_matmul_precision`` highest (the package's) and     90 s    70 s
                 default, one after the other
 =============== ============================================================ ========= =====
 
@@ -35,11 +35,12 @@ The GPU estimates are for an NVIDIA H100, from the figures of benchmarks/RESULTS
 trials, H200, 2026-12-16; 16,384 robots: 3.24 M steps/s, H100, 2026-12-14), a trainer,
 evaluation or stage program compiles in 15-45 s (24-32 s for the trainer, 13-16 s for bare
 ``mjx.step``, H100, 2026-12-13/14; 37-45 s for ``reproduce``'s stacked round). Each is
-computed from its settings by the ``estimate_*`` functions below. The quick ones were measured
-on a 2-core CPU with other jobs on both cores. ``--estimate NAME=S`` replaces one, ``--plan``
-prints the plan and runs nothing. At these estimates the whole list takes about 3,300 s of
-GPU: the default budget runs ``learning`` alone, and the suite prints the ``--only`` list of
-what it skipped, for the next call.
+computed from its settings by the ``estimate_*`` functions below. The quick ones are the CPU
+seconds each took on this project's 2-core CPU (2026-12-18), 380 s in all; with other jobs on
+both cores (load average 10) the whole ``--quick`` took 17 minutes of wall time.
+``--estimate NAME=S`` replaces one, ``--plan`` prints the plan and runs nothing. At these
+estimates the whole list takes about 3,300 s of GPU: the default budget runs ``learning``
+alone, and the suite prints the ``--only`` list of what it skipped, for the next call.
 
 ``--serial-jobs N`` starts a second process at once, beside the GPU measurements:
 ``python -m wheelleg_mjx.reproduce --backend serial --seeds N --jobs N`` (with
@@ -671,11 +672,10 @@ def step_latency_headline(p: dict) -> str:
     parts = []
     for r in p.get("rows", []):
         s = r.get("stages", {})
-        if "mjx.step" in s and "trainer step" in s:
-            parts.append(
-                f"{r['num_envs']}: {s['trainer step']['step_ms']:.2f} ms "
-                f"(mjx.step {s['mjx.step']['step_ms']:.2f})"
-            )
+        if "trainer step" in s:
+            parts.append(f"{r['num_envs']}: trainer step {s['trainer step']['step_ms']:.2f} ms")
+        if "mjx.step" in s:
+            parts.append(f"{r['num_envs']}: mjx.step {s['mjx.step']['step_ms']:.2f} ms")
     return ", ".join(parts) or "nothing measured"
 
 
@@ -791,7 +791,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
             _flag(s.learning_argv, "--trials", 500),
             _trial_s(s.learning_argv),
         ),
-        45.0,
+        140.0,
         run_learning,
         learning_headline,
     ),
@@ -804,7 +804,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
             _flag(s.train_argv, "--trials", 500),
             _trial_s(s.train_argv),
         ),
-        20.0,
+        45.0,
         run_train,
         train_headline,
     ),
@@ -813,7 +813,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
         "wall time from a cold start until the greedy policy crosses, serial projection",
         _ttp_command,
         _gpu_ttp,
-        15.0,
+        10.0,
         run_time_to_policy,
         ttp_headline,
     ),
@@ -825,7 +825,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
             "--policy rule | --run DIR" + s.set_flags()
         ),
         lambda s: 10 * estimate_evaluate_scene(9, s.evaluate_trial_s or 60.0),
-        25.0,
+        35.0,
         run_evaluate,
         evaluate_headline,
         first_part=lambda s: estimate_evaluate_scene(9, s.evaluate_trial_s or 60.0),
@@ -835,7 +835,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
         "the trainer at the defaults, both ceilings and the fused serial trainer, one call",
         _throughput_command,
         lambda s: estimate_throughput(s.throughput[0][0], s.throughput[1]),
-        45.0,
+        10.0,
         run_throughput,
         throughput_headline,
     ),
@@ -844,7 +844,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
         "one batched 1 ms step and its stages at 256, 1024 and 4096 robots",
         _step_latency_command,
         _gpu_step_latency,
-        45.0,
+        70.0,
         run_step_latency,
         step_latency_headline,
     ),
@@ -853,7 +853,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
         "the trainer's speed at full-precision (highest) against default matmuls",
         _precision_command,
         lambda s: estimate_precision(*s.precision),
-        15.0,
+        70.0,
         run_precision,
         precision_headline,
     ),
@@ -938,6 +938,7 @@ class Recorder:
         self.poll_fn: Callable[[], dict] | None = None
         self.started = time.monotonic()
         self.cpu0 = time.process_time()
+        self.last: dict = {}
 
     @property
     def path(self) -> pathlib.Path:
@@ -973,9 +974,14 @@ class Recorder:
         }
         if error:
             data["error"] = error
-        with s.lock:
-            data["suite"] = s.plan_record()
-            _write_json(self.path, data)
+        self.last = data
+        self.restamp()
+
+    def restamp(self) -> None:
+        """Rewrite the last record with the suite's plan as it stands now."""
+        with self.suite.lock:
+            self.last["suite"] = self.suite.plan_record()
+            _write_json(self.path, self.last)
 
 
 # ----------------------------------------------------------------------------- serial seeds
@@ -1137,6 +1143,7 @@ class Suite:
         self.learned_policy: pathlib.Path | None = None
         self.extras: list[str] = []
         self.current: Recorder | None = None
+        self.last_rec: Recorder | None = None
         self.serial: SerialSeeds | None = None
         self.card = "?"
         self.versions: dict[str, str] = {}
@@ -1206,10 +1213,13 @@ class Suite:
         from wheelleg_mjx import configure_jax
 
         configure_jax()
-        if self.settings.quick:  # toy sizes: compiling costs more than running unoptimised
-            import jax
+        import jax
 
+        if self.settings.quick:  # toy sizes: compiling costs more than running unoptimised
             jax.config.update("jax_disable_most_optimizations", True)
+        if self.args.compile_cache is not None:
+            jax.config.update("jax_compilation_cache_dir", str(self.args.compile_cache))
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         self.card, self.versions = card_name(), versions()
         print(
             f"gpu_suite: {self.card}; {self._versions_line()}; {self.date}; budget "
@@ -1275,6 +1285,8 @@ class Suite:
             reason = f"skipped: estimated {start_estimate:.0f} s, {max(left, 0):.0f} s left"
             self._mark(m.name, status=reason)
             print(f"[{m.name}] {reason} of the {self.args.budget_s:.0f} s budget", flush=True)
+            if self.last_rec is not None:  # the last file written says what was skipped
+                self.last_rec.restamp()
             return
         note = "" if start_estimate <= left else " (over the budget: the first of the list runs)"
         print(
@@ -1284,7 +1296,7 @@ class Suite:
         rec = Recorder(self, m, estimate)
         self._mark(m.name, status="running")
         with self.lock:
-            self.current = rec
+            self.current = self.last_rec = rec
         rec.update({})
         t = time.monotonic()
         try:
@@ -1423,7 +1435,7 @@ def _parser() -> Parser:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="every measurement at a toy size, for a CPU (about 4 minutes on 2 cores)",
+        help="every measurement at a toy size, for a CPU (about 6 CPU minutes on 2 cores)",
     )
     p.add_argument(
         "--estimate",
@@ -1446,6 +1458,13 @@ def _parser() -> Parser:
         "--serial-args",
         default="--max-trial-time 40",
         help="more flags for the serial reproduce (default: --max-trial-time 40)",
+    )
+    p.add_argument(
+        "--compile-cache",
+        type=pathlib.Path,
+        default=None,
+        metavar="DIR",
+        help="JAX's persistent compilation cache in DIR: a second run there skips its compiles",
     )
     p.add_argument(
         "--work",
@@ -1496,6 +1515,8 @@ def parse_args(argv: list[str] | None):
     args.estimate = estimates
     if args.out.exists() and not args.out.is_dir():
         p.error(f"--out {args.out} is a file, not a folder")
+    if args.compile_cache is not None and args.compile_cache.is_file():
+        p.error(f"--compile-cache {args.compile_cache} is a file, not a folder")
     if args.work is not None and args.work.exists() and not args.work.is_dir():
         p.error(f"--work {args.work} is a file, not a folder")
     if args.set:
