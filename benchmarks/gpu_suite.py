@@ -36,8 +36,8 @@ trials, H200, 2026-12-16; 16,384 robots: 3.24 M steps/s, H100, 2026-12-14), a tr
 evaluation or stage program compiles in 15-45 s (24-32 s for the trainer, 13-16 s for bare
 ``mjx.step``, H100, 2026-12-13/14; 37-45 s for ``reproduce``'s stacked round). Each is
 computed from its settings by the ``estimate_*`` functions below. The quick ones are the CPU
-seconds each took on this project's 2-core CPU (2026-12-18), 380 s in all; with other jobs on
-both cores (load average 10) the whole ``--quick`` took 17 minutes of wall time.
+seconds each took on this project's 2-core CPU (2026-12-18), 380-450 s in all; with other jobs
+on both cores (load average 8-11) the whole ``--quick`` took 13-17 minutes of wall time.
 ``--estimate NAME=S`` replaces one, ``--plan`` prints the plan and runs nothing. At these
 estimates the whole list takes about 3,300 s of GPU: the default budget runs ``learning``
 alone, and the suite prints the ``--only`` list of what it skipped, for the next call.
@@ -1464,7 +1464,9 @@ def _parser() -> Parser:
         type=pathlib.Path,
         default=None,
         metavar="DIR",
-        help="JAX's persistent compilation cache in DIR: a second run there skips its compiles",
+        help="JAX's persistent compilation cache in DIR: a second run there skips the compiles "
+        "of the evaluation and the latency stages (JAX keeps no program with a host callback, "
+        "as the trainer's rounds are: they compile every time)",
     )
     p.add_argument(
         "--work",
