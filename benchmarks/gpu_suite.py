@@ -12,9 +12,10 @@ equivalent stand-alone command and the numbers; a measurement still running at
 =============== ============================================================ ========= =====
 name            what it runs (the same functions as the command)              GPU est.  quick
 =============== ============================================================ ========= =====
-learning        ``python -m wheelleg_mjx.reproduce --seeds 8 --num-envs 256``   560 s   140 s
-                (512 trials per run, then every greedy policy on both sides)
-train           ``python -m wheelleg_mjx.train --num-envs 256`` (the README)    310 s    45 s
+learning        ``python -m wheelleg_mjx.reproduce --seeds 8 --num-envs 256``   590 s   140 s
+                (500 flowing trials per run, then every greedy policy on both
+                sides)
+train           ``python -m wheelleg_mjx.train --num-envs 256`` (the README)    335 s    45 s
 time_to_policy  ``benchmarks/time_to_policy.py --sizes 1024 --seeds 1            490 s    10 s
                 --max-trials 2048 --serial-trials 3``
 evaluate        ``evaluate --backend mjx --suite paper`` for the rule, the      1200 s    35 s
@@ -22,8 +23,8 @@ evaluate        ``evaluate --backend mjx --suite paper`` for the rule, the      
                 learned policy, one MJX program per scene, scene after scene     scene)
                 while the budget lasts
 throughput      ``benchmarks/throughput.py --sizes 16384 --trial-time 1.5        190 s    10 s
-                --serial-trials 1`` (trainer, both ceilings, the fused serial
-                trainer, bare ``mj_step``)
+                --serial-trials 1 --compare-envs 0`` (trainer, both ceilings,
+                the fused serial trainer, bare ``mj_step``)
 step_latency    ``benchmarks/step_latency.py --sizes 256,1024,4096``             420 s    70 s
 precision       the trainer at 16,384 robots, 1.5 s trials, with
                 ``jax_default_matmul_precision`` highest (the package's) and     90 s    70 s
@@ -32,9 +33,12 @@ precision       the trainer at 16,384 robots, 1.5 s trials, with
 
 The GPU estimates are for an NVIDIA H100, from the figures of benchmarks/RESULTS.md: a batched
 1 ms step of real trials costs 1.5 ms + 0.22 µs per robot (256 robots: 92 s a round of 60 s
-trials, H200, 2026-12-16; 16,384 robots: 3.24 M steps/s, H100, 2026-12-14), a trainer,
-evaluation or stage program compiles in 15-45 s (24-32 s for the trainer, 13-16 s for bare
-``mjx.step``, H100, 2026-12-13/14; 37-45 s for ``reproduce``'s stacked round). Each is
+trials in the rounds schedule, H200, 2026-12-16; 16,384 robots: 3.24 M steps/s, H100,
+2026-12-14), a trainer, evaluation or stage program compiles in 15-45 s (24-32 s for the
+trainer, 13-16 s for bare ``mjx.step``, H100, 2026-12-13/14; 37-45 s for ``reproduce``'s
+stacked program). Training to T trials with B robots is counted as T / B trials of the full
+length side by side, plus one chunk (the run stops at the end of the chunk that reaches T):
+an upper bound, since flowing trials that end early make room for the next at once. Each is
 computed from its settings by the ``estimate_*`` functions below. The quick ones are the CPU
 seconds each took on this project's 2-core CPU (2026-12-18), 380-450 s in all; with other jobs
 on both cores (load average 8-11) the whole ``--quick`` took 13-17 minutes of wall time.
@@ -67,8 +71,10 @@ and the next calls the same with ``--only`` the list the previous one printed. O
 It runs 2 robots (2 runs of 2 for ``learning``) in 0.9 s trials, with XLA's optimisations off
 (``jax_disable_most_optimizations``: compiling, not running, is what costs on a CPU), the
 throughput without its two ceilings and the step latency of ``mjx.step`` alone (each is one
-more compile; tests/test_benchmark.py runs them); its programs are shared where the sizes agree
-(train, time_to_policy, throughput and precision compile one training round).
+more compile; tests/test_benchmark.py runs them), ``train`` with ``--backend mjx`` (on a CPU
+``auto`` picks the serial trainer) and chunks of one trial (3 decisions); its programs are
+shared where the sizes agree (train, time_to_policy, throughput and precision compile one
+training chunk).
 
 Files in ``--out``: at most 8 (what the device returns), names of letters, digits and ``._-``:
 ``<name>.json`` for each measurement that ran, ``serial_reproduce.json``, and the learning
@@ -124,8 +130,9 @@ POLL_S = 10.0  # how often a running measurement's files are copied into --out
 DT = 1e-3  # s, the physics time step
 STEP_S_FLOOR = 1.5e-3  # s, a batched 1 ms step of real trials, few robots
 STEP_S_PER_ROBOT = 0.22e-6  # s, what each robot adds to it
-COMPILE_S = 30.0  # a trainer round, an evaluation scene, the replay recorder
-COMPILE_STACKED_S = 45.0  # reproduce's round, stacked over its runs
+COMPILE_S = 30.0  # a trainer chunk, an evaluation scene, the replay recorder
+COMPILE_STACKED_S = 45.0  # reproduce's chunk, stacked over its runs
+DECISION_S = 0.3  # s of simulated time per decision (a chunk is --chunk-decisions of them)
 COMPILE_STAGE_S = 15.0  # one stage of step_latency, bare mjx.step
 SERIAL_BENCH_S = 40.0  # throughput's serial rows: the fused trainer's build and compile
 
@@ -135,42 +142,50 @@ def step_s(robots: int) -> float:
     return STEP_S_FLOOR + STEP_S_PER_ROBOT * robots
 
 
-def round_s(robots: int, trial_s: float) -> float:
-    """Seconds of a round whose longest trial lasts ``trial_s`` (a round runs until its last
-    robot ends; in 60 s trials some robot nearly always times out)."""
-    return trial_s / DT * step_s(robots)
+def sim_s(robots: int, seconds: float) -> float:
+    """Seconds for ``robots`` robots side by side to run ``seconds`` of simulated time."""
+    return seconds / DT * step_s(robots)
 
 
-def estimate_learning(seeds: int, num_envs: int, trials: int, trial_s: float) -> float:
-    rounds = math.ceil(trials / num_envs)
+def training_s(robots: int, trials: int, trial_s: float, chunk_s: float) -> float:
+    """Seconds of flowing trials until ``trials`` have ended, at most: ``trials / robots``
+    trials of the full ``trial_s`` side by side, then the rest of the chunk that reaches them
+    (at most one chunk of ``chunk_s``). Trials that end early make it shorter."""
+    return sim_s(robots, math.ceil(trials / robots) * trial_s + chunk_s)
+
+
+def estimate_learning(
+    seeds: int, num_envs: int, trials: int, trial_s: float, chunk_s: float = 15.0
+) -> float:
     # one program for training and the greedy evaluation, one for the mirrored evaluation
-    return 2 * COMPILE_STACKED_S + (rounds + 2) * round_s(seeds * num_envs, trial_s)
+    robots = seeds * num_envs
+    greedy = 2 * sim_s(robots, trial_s)
+    return 2 * COMPILE_STACKED_S + training_s(robots, trials * seeds, trial_s, chunk_s) + greedy
 
 
-def estimate_train(num_envs: int, trials: int, trial_s: float) -> float:
-    return COMPILE_S + (math.ceil(trials / num_envs) + 1) * round_s(num_envs, trial_s)
+def estimate_train(num_envs: int, trials: int, trial_s: float, chunk_s: float = 15.0) -> float:
+    greedy = sim_s(num_envs, trial_s)
+    return COMPILE_S + training_s(num_envs, trials, trial_s, chunk_s) + greedy
 
 
 def estimate_time_to_policy(
     sizes: list[int], seeds: int, eval_yaws: int, max_trials: int, trial_s: float
 ) -> float:
     total = SERIAL_BENCH_S
-    for b in sizes:  # at most max_trials / b rounds, each followed by a greedy evaluation
-        rounds = math.ceil(max_trials / b)
-        total += 2 * COMPILE_S + seeds * rounds * (
-            round_s(b, trial_s) + round_s(eval_yaws, trial_s)
-        )
+    for b in sizes:  # at most max_trials / b chunks of a trial, each and a greedy evaluation
+        chunks = math.ceil(max_trials / b)
+        total += 2 * COMPILE_S + seeds * chunks * (sim_s(b, trial_s) + sim_s(eval_yaws, trial_s))
     return total
 
 
 def estimate_evaluate_scene(robots: int, trial_s: float) -> float:
     """One scene's program: compile, then every robot's full trial (the scan does not stop)."""
-    return COMPILE_S + round_s(robots, trial_s)
+    return COMPILE_S + sim_s(robots, trial_s)
 
 
 def estimate_throughput(b: int, trial_s: float) -> float:
     steps = trial_s / DT
-    trainer = COMPILE_S + 2 * steps * step_s(b)  # a warm-up round and the timed one
+    trainer = COMPILE_S + 2 * steps * step_s(b)  # a warm-up chunk and the timed one
     ceiling = COMPILE_STAGE_S + (1 + trial_s / 0.3) * 300 * step_s(b)
     replay = 2 * COMPILE_S + 3 * steps * step_s(b)  # record, then replay twice
     return SERIAL_BENCH_S + trainer + ceiling + replay
@@ -202,15 +217,18 @@ class Settings:
     @property
     def learning_argv(self) -> list[str]:
         argv = ["--seeds", "8", "--num-envs", "256"]
-        if self.quick:
+        if self.quick:  # chunks of one trial: 3 decisions
             argv = ["--seeds", "2", "--num-envs", "2", "--trials", "4", "--max-trial-time", "0.9"]
+            argv += ["--chunk-decisions", "3"]
         return argv + [x for s in self.sets for x in ("--set", s)]
 
     @property
     def train_argv(self) -> list[str]:
         argv = ["--num-envs", "256"]
-        if self.quick:
-            argv = ["--num-envs", "2", "--trials", "4", "--max-trial-time", "0.9"]
+        if self.quick:  # MJX (auto picks the serial trainer on a CPU); chunks of one trial,
+            # the program of time_to_policy, throughput and precision
+            argv = ["--backend", "mjx", "--num-envs", "2", "--trials", "4"]
+            argv += ["--max-trial-time", "0.9", "--chunk-decisions", "3"]
         return argv + [x for s in self.sets for x in ("--set", s)]
 
     @property
@@ -338,7 +356,7 @@ def _median(xs: list[float]) -> float | None:
 def learning_payload(folder: pathlib.Path) -> dict:
     """What ``reproduce`` has written so far into ``folder``, summarised.
 
-    ``results.json`` holds the rounds and, at the end, the greedy evaluation on both sides;
+    ``results.json`` holds the chunks and, at the end, the greedy evaluation on both sides;
     each run's ``metrics.jsonl`` holds its greedy evaluation on the unmirrored side as soon as
     that has run (kept in ``greedy_rows`` for a run cut during the mirrored evaluation).
     """
@@ -350,12 +368,17 @@ def learning_payload(folder: pathlib.Path) -> dict:
     }
     summary: dict[str, Any] = {}
     if results:
-        rounds = results.get("rounds", [])
+        chunks = results.get("chunks", [])
         summary["runs"] = results.get("runs")
-        summary["rounds_done"] = len(rounds)
-        summary["round_seconds"] = [r.get("seconds") for r in rounds]
-        summary["training_success_per_round"] = [
-            [p.get("success_rate") for p in r["per_run"]] for r in rounds
+        summary["chunks_done"] = len(chunks)
+        summary["chunk_seconds"] = [c.get("seconds") for c in chunks]
+        # a run's row is None in the chunks after it has stopped; its rate None in a chunk
+        # in which none of its trials ended
+        summary["training_success_per_chunk"] = [
+            [p and p.get("success_rate") for p in c["per_run"]] for c in chunks
+        ]
+        summary["trials_done_per_chunk"] = [
+            [p and p.get("trials_done") for p in c["per_run"]] for c in chunks
         ]
         g = results.get("greedy")
         if g:
@@ -400,7 +423,7 @@ def learning_headline(p: dict) -> str:
             f"greedy, both sides: median {s['greedy_success_both_sides_median']:.0%} of yaws "
             f"({n} runs; {s['greedy_runs_crossing_every_yaw_both_sides']} cross every yaw)"
         )
-    return f"{s.get('rounds_done', 0)} rounds done, no greedy evaluation yet"
+    return f"{s.get('chunks_done', 0)} chunks done, no greedy evaluation yet"
 
 
 # -- train
@@ -411,9 +434,11 @@ def train_payload(folder: pathlib.Path, learning: dict | None) -> dict:
     train = [r for r in rows if r.get("kind") == "train"]
     evals = [r for r in rows if r.get("kind") == "eval"]
     summary: dict[str, Any] = {
-        "rounds_done": len(train),
-        "round_seconds": [r["seconds"] for r in train],
+        "chunks_done": len(train),
+        "chunk_seconds": [r["seconds"] for r in train],
+        "trials_done": [r.get("trials_done") for r in train],
         "steps_per_s": [r["steps_per_s"] for r in train],
+        "running_steps_per_s": [r.get("running_steps_per_s") for r in train],
         "training_success": [r["success_rate"] for r in train],
     }
     if evals:
@@ -449,8 +474,10 @@ def run_train(suite: Suite, rec: Recorder) -> dict:
 
 def train_headline(p: dict) -> str:
     s = p.get("summary", {})
-    secs = s.get("round_seconds") or []
-    text = f"{len(secs)} rounds, {sum(secs) / max(len(secs), 1):.0f} s a round"
+    secs = s.get("chunk_seconds") or []
+    text = f"{len(secs)} chunks, {sum(secs) / max(len(secs), 1):.0f} s a chunk"
+    if s.get("trials_done"):
+        text += f", {s['trials_done'][-1]} trials"
     if "greedy_success" in s:
         text += f", greedy {s['greedy_success']:.0%} of yaws"
     return text
@@ -543,8 +570,7 @@ def run_evaluate(suite: Suite, rec: Recorder) -> dict:
         "cases": [],
         "c_mujoco_reference": {
             "serial seed 1 (committed)": c_mujoco,
-            "rule": "13 of 14: every case but the training track at 7.5°, unmirrored "
-            "(benchmarks/RESULTS.md, 2026-12-16)",
+            "rule": "14 of 14 (benchmarks/RESULTS.md, 2026-12-18)",
         },
     }
     for key, group in groups.items():
@@ -699,11 +725,13 @@ def run_precision(suite: Suite, rec: Recorder) -> dict:
         for precision in ("highest", "default"):
             if precision != jax.config.jax_default_matmul_precision:
                 jax.config.update("jax_default_matmul_precision", precision)
-                # compiled_rounds caches by the program's values, not by JAX's precision
+                # compiled_chunk caches by the program's values, not by JAX's precision
                 rollout._compiled.cache_clear()
             row, _ = tp.bench_trainer(config, b)
-            cfg = rollout.TrainConfig(env=config, num_envs=b, trials=b)
-            text = rollout.compiled_rounds(rollout.make_trainer(cfg)).as_text() or ""
+            # bench_trainer's program: a chunk as long as one trial
+            chunk = config.decisions_per_trial
+            cfg = rollout.TrainConfig(env=config, num_envs=b, trials=b, chunk_decisions=chunk)
+            text = rollout.compiled_chunk(rollout.make_trainer(cfg)).as_text() or ""
             hashes.append(hashlib.sha256(text.encode()).hexdigest())
             result["rows"].append({"matmul_precision": precision, **row})
             rec.update(result)
@@ -747,7 +775,8 @@ def _throughput_command(s: Settings) -> str:
     ceiling = "" if s.throughput_ceilings else " --no-ceiling"
     return (
         f"python3 benchmarks/throughput.py --sizes {','.join(map(str, sizes))} "
-        f"--trial-time {trial_s:g} --serial-trials {serial}{ceiling}{s.set_flags()}"
+        f"--trial-time {trial_s:g} --serial-trials {serial}{ceiling} --compare-envs 0"
+        f"{s.set_flags()}"
     )
 
 
@@ -764,7 +793,8 @@ def _precision_command(s: Settings) -> str:
     b, trial_s = s.precision
     return (
         f"python3 benchmarks/throughput.py --sizes {b} --trial-time {trial_s:g} "
-        f"--serial-trials 0 --no-ceiling --matmul-precision highest|default{s.set_flags()}"
+        f"--serial-trials 0 --no-ceiling --compare-envs 0 --matmul-precision highest|default"
+        f"{s.set_flags()}"
     )
 
 
@@ -790,6 +820,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
             _flag(s.learning_argv, "--num-envs", 256),
             _flag(s.learning_argv, "--trials", 500),
             _trial_s(s.learning_argv),
+            _flag(s.learning_argv, "--chunk-decisions", 50) * DECISION_S,
         ),
         140.0,
         run_learning,
@@ -797,12 +828,13 @@ MEASUREMENTS: tuple[Measurement, ...] = (
     ),
     Measurement(
         "train",
-        "the README's main command: its rounds' wall time and its greedy policy",
+        "the README's main command: its chunks' wall time and its greedy policy",
         lambda s: "python -m wheelleg_mjx.train " + shlex.join(s.train_argv),
         lambda s: estimate_train(
             _flag(s.train_argv, "--num-envs", 256),
             _flag(s.train_argv, "--trials", 500),
             _trial_s(s.train_argv),
+            _flag(s.train_argv, "--chunk-decisions", 50) * DECISION_S,
         ),
         45.0,
         run_train,
@@ -1466,7 +1498,7 @@ def _parser() -> Parser:
         metavar="DIR",
         help="JAX's persistent compilation cache in DIR: a second run there skips the compiles "
         "of the evaluation and the latency stages (JAX keeps no program with a host callback, "
-        "as the trainer's rounds are: they compile every time)",
+        "as the trainer's chunks are: they compile every time)",
     )
     p.add_argument(
         "--work",

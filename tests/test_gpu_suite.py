@@ -25,11 +25,12 @@ def gs():
 def quick_run(tmp_path_factory):
     """``--quick`` with the MJX evaluation first and two more measurements after it, in a
     one-second budget: the first runs (the first of the list always starts), the others are
-    skipped. ``--serial-jobs 1`` probes for the serial backend beside it."""
+    skipped. ``--serial-jobs 1`` starts the serial backend beside it, at a toy size."""
     tmp = tmp_path_factory.mktemp("suite")
     out = tmp / "out"
     argv = ["--quick", "--only", "precision,evaluate,step_latency", "--budget-s", "1"]
     argv += ["--serial-jobs", "1", "--out", str(out), "--work", str(tmp / "work")]
+    argv += ["--serial-args=--trials 1 --max-trial-time 0.3 --eval-trial-time 0.3"]
     r = subprocess.run(
         [sys.executable, str(SCRIPT), *argv],
         capture_output=True,
@@ -78,9 +79,13 @@ def test_the_others_are_skipped_and_say_so(quick_run):
 def test_serial_seeds_are_probed_and_reported(quick_run):
     r, out = quick_run
     serial = json.loads((out / "serial_reproduce.json").read_text())
-    # this checkout may or may not have the serial backend; either way the file says which
-    assert serial["status"].startswith(("skipped", "stopped", "done", "exited")), serial
-    assert "serial seeds" in r.stdout
+    # reproduce has a serial backend: the probe finds it, and the suite starts it with the
+    # flags it has (it ends by itself or at the budget)
+    assert serial["status"] in ("done", "stopped at the budget"), serial
+    assert serial["command"].startswith(
+        "python -m wheelleg_mjx.reproduce --backend serial --seeds 1 --jobs 1 --trials 1 "
+    ), serial["command"]
+    assert "serial seeds: started" in r.stdout
 
 
 def test_out_holds_only_what_the_device_returns(quick_run):
@@ -98,7 +103,7 @@ def test_the_limit_cuts_the_running_measurement_and_keeps_its_record(
     suite = gs.Suite(args, ["benchmarks/gpu_suite.py"])
     train = next(m for m in gs.MEASUREMENTS if m.name == "train")
     rec = gs.Recorder(suite, train, 20.0)
-    rec.poll(lambda: {"rounds_done": 1})  # what the measurement has written so far
+    rec.poll(lambda: {"chunks_done": 1})  # what the measurement has written so far
     suite.current = rec
     suite._mark("train", status="running")
 
@@ -110,7 +115,7 @@ def test_the_limit_cuts_the_running_measurement_and_keeps_its_record(
         suite._cut()
     assert e.value.code == 3
     data = json.loads((tmp_path / "train.json").read_text())
-    assert data["status"] == "cut" and data["result"] == {"rounds_done": 1}
+    assert data["status"] == "cut" and data["result"] == {"chunks_done": 1}
     plan = data["suite"]["measurements"]
     assert plan["train"]["status"] == "cut at the 580 s limit"
     assert plan["evaluate"]["status"] == "not started: the limit came first"
