@@ -12,10 +12,10 @@ equivalent stand-alone command and the numbers; a measurement still running at
 =============== ============================================================ ========= =====
 name            what it runs (the same functions as the command)              GPU est.  quick
 =============== ============================================================ ========= =====
-learning        ``python -m wheelleg_mjx.reproduce --seeds 8 --num-envs 256``   590 s   140 s
+learning        ``python -m wheelleg_mjx.reproduce --seeds 8 --num-envs 256``   560 s   140 s
                 (500 flowing trials per run, then every greedy policy on both
                 sides)
-train           ``python -m wheelleg_mjx.train --num-envs 256`` (the README)    335 s    45 s
+train           ``python -m wheelleg_mjx.train --num-envs 256`` (the README)    310 s    45 s
 time_to_policy  ``benchmarks/time_to_policy.py --sizes 1024 --seeds 1            490 s    10 s
                 --max-trials 2048 --serial-trials 3``
 evaluate        ``evaluate --backend mjx --suite paper`` for the rule, the      1200 s    35 s
@@ -37,11 +37,12 @@ trials in the rounds schedule, H200, 2026-12-16; 16,384 robots: 3.24 M steps/s, 
 2026-12-14), a trainer, evaluation or stage program compiles in 15-45 s (24-32 s for the
 trainer, 13-16 s for bare ``mjx.step``, H100, 2026-12-13/14; 37-45 s for ``reproduce``'s
 stacked program). Training to T trials with B robots is counted as T / B trials of the full
-length side by side, plus one chunk (the run stops at the end of the chunk that reaches T):
-an upper bound, since flowing trials that end early make room for the next at once. Each is
-computed from its settings by the ``estimate_*`` functions below. The quick ones are the CPU
-seconds each took on this project's 2-core CPU (2026-12-18), 380-450 s in all; with other jobs
-on both cores (load average 8-11) the whole ``--quick`` took 13-17 minutes of wall time.
+length on every robot, rounded up to whole chunks (the run stops at the end of the chunk that
+reaches T): an upper bound, since flowing trials that end early make room for the next at
+once. Each is computed from its settings by the ``estimate_*`` functions below. The quick ones
+are the CPU seconds each took on this project's 2-core CPU (2026-12-18), 380-450 s in all; with
+other jobs on both cores (load average 8-11) the whole ``--quick`` took 13-17 minutes of wall
+time, at load average 5-6 (on the chunk API) 385 s.
 ``--estimate NAME=S`` replaces one, ``--plan`` prints the plan and runs nothing. At these
 estimates the whole list takes about 3,300 s of GPU: the default budget runs ``learning``
 alone, and the suite prints the ``--only`` list of what it skipped, for the next call.
@@ -149,9 +150,11 @@ def sim_s(robots: int, seconds: float) -> float:
 
 def training_s(robots: int, trials: int, trial_s: float, chunk_s: float) -> float:
     """Seconds of flowing trials until ``trials`` have ended, at most: ``trials / robots``
-    trials of the full ``trial_s`` side by side, then the rest of the chunk that reaches them
-    (at most one chunk of ``chunk_s``). Trials that end early make it shorter."""
-    return sim_s(robots, math.ceil(trials / robots) * trial_s + chunk_s)
+    trials of the full ``trial_s`` one after another on every robot (a robot starts its next
+    trial at the decision its last one ended), rounded up to whole chunks of ``chunk_s`` (the
+    run stops at the end of the chunk that reaches them). Trials that end early shorten it."""
+    full = math.ceil(trials / robots) * trial_s
+    return sim_s(robots, math.ceil(full / chunk_s - 1e-9) * chunk_s)
 
 
 def estimate_learning(
