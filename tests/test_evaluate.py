@@ -204,9 +204,7 @@ def test_rule_crosses_the_training_track_at_yaw_7_5():
     """C2 on the paper's suite: at yaw 7.5° a rear wheel does not climb while it is freed;
     after ``FREE_CAP`` decisions the rule turns the pivot towards it, and the robot crosses
     (43.8 s, docs/evaluation.md)."""
-    (r,) = ev.evaluate(
-        ev.baseline("rule"), [ev.Case.of("training", yaw=7.5)], config=_config(50.0)
-    )
+    (r,) = ev.evaluate(ev.baseline("rule"), [ev.Case.of("training", yaw=7.5)], config=_config(50.0))
     assert r["success"], r
     assert r["actions"][5] + r["actions"][6] > 0  # it turned the pivot
     assert r["end"]["x_m"] == pytest.approx(r["distance_m"])  # the robot starts at x = 0
