@@ -356,7 +356,8 @@ class LearnerParams:
         "measured 2026-12-18 with the serial learner (C MuJoCo, 500 trials of 40 s, seeds 0, "
         "1, 2, 4 paired), t = 0.002 succeeded 2.4 times as often in training (1,063 against "
         "443 trials) and its greedy policies crossed fewer of the paper's cases (33 against "
-        "40 of 56): docs/calibration.md, 'The temperature'",
+        "40 of 56; no seed crossed more at 0.002, and retraining the same seeds moves a policy by "
+        "a few cases): docs/calibration.md, 'The temperature'",
         "t, Boltzmann temperature of eq. (6)",
     )
     force_scale: float = param(
