@@ -503,6 +503,17 @@ def test_alpha_follows_completed_trials(k: int) -> None:
     assert float(nrbf.alpha_schedule(P)(k)) == pytest.approx(0.5 * 0.997**k, rel=5e-5)
 
 
+@pytest.mark.parametrize("k", [0, 1, 10, 500])
+def test_temperature_schedule_follows_completed_trials(k: int) -> None:
+    # The paper's constant t, and the schedule option t · decay^k, by hand; 0 stays greedy.
+    assert float(nrbf.trial_temperature(P, 0.01, k)) == pytest.approx(0.01, rel=1e-6)
+    sched = dataclasses.replace(P, temperature_decay=0.99)
+    assert float(nrbf.trial_temperature(sched, 0.01, k)) == pytest.approx(0.01 * 0.99**k, rel=1e-4)
+    assert float(nrbf.trial_temperature(sched, 0.0, k)) == 0.0
+    traced = jax.jit(lambda n: nrbf.trial_temperature(sched, 0.01, n))(jnp.int32(k))
+    assert float(traced) == pytest.approx(0.01 * 0.99**k, rel=1e-4)
+
+
 def test_apply_td_update_in_scan() -> None:
     opt = nrbf.make_optimizer(P)
     w0 = nrbf.init_weights(4)

@@ -411,6 +411,7 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
     for text, problem in (
         ("learner.gamma=1", r"gamma must lie in \[0, 1\)"),
         ("learner.alpha_decay=1.2", r"must lie in \(0, 1\]"),
+        ("learner.temperature_decay=0", r"temperature_decay must lie in \(0, 1\]"),
         ("learner.decision_period=0.0015", "whole number of physics steps"),
         ("robot.integrator=RK4", "integrator must be one of Euler, implicitfast"),
         ("robot.contact_timeconst=0.001", "contact_timeconst must be at least 2 time steps"),

@@ -93,6 +93,10 @@ class EnvConfig:
                 f"learner.alpha0 and learner.alpha_decay must lie in (0, 1], got {lp.alpha0} "
                 f"and {lp.alpha_decay}"
             )
+        if not 0 < lp.temperature_decay <= 1:
+            raise ValueError(
+                f"learner.temperature_decay must lie in (0, 1], got {lp.temperature_decay}"
+            )
         steps = lp.decision_period / dt
         if not (dt > 0 and steps >= 1 and abs(steps - round(steps)) < 1e-6):
             raise ValueError(

@@ -91,6 +91,19 @@ def boltzmann_action(key: jax.Array, q: jax.Array, temperature: float | jax.Arra
     return jax.random.categorical(key, q / temperature, axis=-1)
 
 
+def trial_temperature(
+    p: LearnerParams, temperature: float | jax.Array, trials_done: int | jax.Array
+) -> jax.Array:
+    """The temperature t of eq. (6) for a trial after ``trials_done`` completed ones.
+
+    The paper keeps one t (``p.temperature_decay`` = 1, the default). Below 1 is an option
+    beyond the paper, a temperature schedule: t · temperature_decay^k, as α decays by
+    alpha_decay per trial. A temperature of 0 (greedy) stays 0.
+    """
+    k = jnp.asarray(trials_done, jnp.float32)
+    return jnp.asarray(temperature, jnp.float32) * jnp.float32(p.temperature_decay) ** k
+
+
 def td_error(
     reward: jax.Array,
     q_sa: jax.Array,

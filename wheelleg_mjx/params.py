@@ -360,6 +360,15 @@ class LearnerParams:
         "a few cases): docs/calibration.md, 'The temperature'",
         "t, Boltzmann temperature of eq. (6)",
     )
+    temperature_decay: float = param(
+        1.0,
+        "-",
+        "paper: eq. (6) has one temperature. Below 1 is an option beyond the paper (a "
+        "temperature schedule): the t of a training trial is t · temperature_decay^k after k "
+        "completed trials, as α follows alpha_decay, so that the last trials are nearly "
+        "greedy and the greedy policy's own loops are met, and unlearned, in training",
+        "factor on t of eq. (6) after every completed trial",
+    )
     force_scale: float = param(
         40.0,
         "N",

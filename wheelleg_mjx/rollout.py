@@ -312,6 +312,7 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
         hold = jnp.where(start, 0, r.hold)
 
         beta = states.data.qpos[:, pivot_q]
+        temperature = nrbf.trial_temperature(lp, temperature, c.learner.trials_done)
         a_sym, a_phys, s, q = nrbf.select_actions(
             lp, grid, c.learner.weights, states.carry.fx, beta, states.learning, k_act, temperature
         )

@@ -366,7 +366,7 @@ class SerialTrainer:
         counts, free_counts = np.zeros(nrbf.N_ACTIONS, int), np.zeros(nrbf.N_ACTIONS, int)
         switches, best_x, decisions = 0, 0.0, 0
         prev_a, hold = np.asarray([-1], np.int32), np.asarray([0], np.int32)
-        t = np.float32(temperature)
+        t = np.float32(nrbf.trial_temperature(cfg.learner, temperature, self.trials_done))
         learner = nrbf.LearnerState(self.weights, self.opt_state, np.int32(self.trials_done))
         for k in range(cfg.decisions_per_trial):
             a_sym, a_phys, s, q, hold = self._choose(
