@@ -806,6 +806,16 @@ def _gpu_ttp(s: Settings) -> float:
     return estimate_time_to_policy(o.sizes, o.seeds, o.eval_yaws, o.max_trials, o.trial_s or 60.0)
 
 
+def _training_shape(argv: list[str]) -> tuple[int, int, float, float]:
+    """Robots, trials, trial and chunk seconds of a ``train`` or ``reproduce`` command line."""
+    return (
+        _flag(argv, "--num-envs", 256),
+        _flag(argv, "--trials", 500),
+        _trial_s(argv),
+        _flag(argv, "--chunk-decisions", 50) * DECISION_S,
+    )
+
+
 def _gpu_step_latency(s: Settings) -> float:
     o = s.step_latency
     return estimate_step_latency(
@@ -819,11 +829,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
         "the MJX trainer's learning over its seeds, then each greedy policy on both sides",
         lambda s: "python -m wheelleg_mjx.reproduce " + shlex.join(s.learning_argv),
         lambda s: estimate_learning(
-            _flag(s.learning_argv, "--seeds", 8),
-            _flag(s.learning_argv, "--num-envs", 256),
-            _flag(s.learning_argv, "--trials", 500),
-            _trial_s(s.learning_argv),
-            _flag(s.learning_argv, "--chunk-decisions", 50) * DECISION_S,
+            _flag(s.learning_argv, "--seeds", 8), *_training_shape(s.learning_argv)
         ),
         140.0,
         run_learning,
@@ -833,12 +839,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
         "train",
         "the README's main command: its chunks' wall time and its greedy policy",
         lambda s: "python -m wheelleg_mjx.train " + shlex.join(s.train_argv),
-        lambda s: estimate_train(
-            _flag(s.train_argv, "--num-envs", 256),
-            _flag(s.train_argv, "--trials", 500),
-            _trial_s(s.train_argv),
-            _flag(s.train_argv, "--chunk-decisions", 50) * DECISION_S,
-        ),
+        lambda s: estimate_train(*_training_shape(s.train_argv)),
         45.0,
         run_train,
         train_headline,

@@ -362,6 +362,23 @@ def _saved_backend(out: pathlib.Path) -> str | None:
         return None
 
 
+def read_saved(out: pathlib.Path, trials: int) -> tuple[TrainConfig, list[Run], dict[str, Any]]:
+    """The config, the runs and the whole results.json of the reproduction to resume in
+    ``out`` (either backend), ``trials`` replacing its count where it is not the default;
+    UsageError where there is none or it cannot be read."""
+    if not (out / RESULTS_FILE).is_file():
+        raise UsageError(f"--resume {out}: no {RESULTS_FILE} there")
+    try:
+        saved = json.loads((out / RESULTS_FILE).read_text())
+        config = TrainConfig.from_json(saved["config"])
+        runs = [Run(**r) for r in saved["runs"]]
+    except (ValueError, KeyError, TypeError) as e:
+        raise UsageError(f"--resume {out}: unreadable {RESULTS_FILE} ({e})") from None
+    if trials != TrainConfig().trials:
+        config = dataclasses.replace(config, trials=trials)
+    return config, runs, saved
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     configure_jax()
@@ -384,16 +401,7 @@ def main(argv: list[str] | None = None) -> int:
             return serial_reproduce.main_from_args(args, runs)
         if args.resume is not None:
             out = args.resume
-            if not (out / RESULTS_FILE).is_file():
-                raise UsageError(f"--resume {out}: no {RESULTS_FILE} there")
-            try:
-                saved = json.loads((out / RESULTS_FILE).read_text())
-                config = TrainConfig.from_json(saved["config"])
-                runs = [Run(**r) for r in saved["runs"]]
-            except (ValueError, KeyError, TypeError) as e:
-                raise UsageError(f"--resume {out}: unreadable {RESULTS_FILE} ({e})") from None
-            if args.trials != TrainConfig().trials:
-                config = dataclasses.replace(config, trials=args.trials)
+            config, runs, _ = read_saved(out, args.trials)
         else:
             config = T.config_from_args(args)
             temperatures = (

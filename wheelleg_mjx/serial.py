@@ -427,6 +427,19 @@ class SerialTrainer:
             "actions": actions,
         }
 
+    def greedy_policy(self) -> Any:
+        """The current weights as a :class:`wheelleg_mjx.policy.Policy` (eq. (3) on eq. (8))."""
+        from wheelleg_mjx.policy import Policy
+
+        lp, g = self.env.config.learner, self.grid
+        return Policy(
+            np.asarray(self.weights, np.float64),
+            np.asarray(g.centres),
+            np.asarray(g.widths),
+            lp.force_scale,
+            lp.nu,
+        )
+
     def _kinematics(self) -> E.Kinematics:
         d = self.robot.d
         return E.Kinematics(d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.xpos.copy())
@@ -680,16 +693,8 @@ def final_evaluation(
     """The trainer's greedy policy on the paper's 14 cases (``trial_time`` s each): the rows
     go to ``out/greedy-paper.jsonl`` (``evaluate --json``'s), evaluate's table is returned."""
     from wheelleg_mjx import evaluate as ev
-    from wheelleg_mjx.policy import Policy
 
-    lp, g = trainer.env.config.learner, trainer.grid
-    policy = Policy(
-        np.asarray(trainer.weights, np.float64),
-        np.asarray(g.centres),
-        np.asarray(g.widths),
-        lp.force_scale,
-        lp.nu,
-    )
+    policy = trainer.greedy_policy()
     env = eval_config(trainer.env.config, trial_time, trainer.env.config.track.mirror)
     results = greedy_paper_suite(policy, env, log=log)
     name = f"learned ({out})" if out is not None else "learned"

@@ -44,6 +44,7 @@ from wheelleg_mjx.reproduce import (
     greedy_summary,
     mean_sd,
     plot_learning_curve,
+    read_saved,
 )
 from wheelleg_mjx.rollout import TrainConfig, evaluation_yaws
 from wheelleg_mjx.runner import UsageError
@@ -80,7 +81,6 @@ def run_one(
     """Train the run of ``folder/config.json`` (from its last checkpoint if it has one), then
     evaluate its greedy policy; writes and returns ``folder/greedy.json``."""
     from wheelleg_mjx import serial
-    from wheelleg_mjx.policy import Policy
 
     config = serial.resume_config(folder, None)
     resume = bool(runner.checkpointer(folder, max_to_keep=None).all_steps())
@@ -95,14 +95,7 @@ def run_one(
             trainer.weights, serial.eval_config(env, eval_trial_time, mirror), yaws
         )
     log("greedy policy on the paper's 14 cases")
-    lp, g = env.learner, trainer.grid
-    policy = Policy(
-        np.asarray(trainer.weights, np.float64),
-        np.asarray(g.centres),
-        np.asarray(g.widths),
-        lp.force_scale,
-        lp.nu,
-    )
+    policy = trainer.greedy_policy()
     paper_env = serial.eval_config(env, eval_trial_time, env.track.mirror)
     paper = serial.greedy_paper_suite(policy, paper_env, log=log)
     greedy = {
@@ -444,17 +437,8 @@ def main_from_args(args: argparse.Namespace, runs: list[Run] | None) -> int:
         print(warning, file=sys.stderr)
     if args.resume is not None:
         out = args.resume
-        if not (out / RESULTS_FILE).is_file():
-            raise UsageError(f"--resume {out}: no {RESULTS_FILE} there")
-        try:
-            saved = json.loads((out / RESULTS_FILE).read_text())
-            config = TrainConfig.from_json(saved["config"])
-            runs = [Run(**r) for r in saved["runs"]]
-            eval_trial_time = saved.get("eval_trial_time", args.eval_trial_time)
-        except (ValueError, KeyError, TypeError) as e:
-            raise UsageError(f"--resume {out}: unreadable {RESULTS_FILE} ({e})") from None
-        if args.trials != TrainConfig().trials:
-            config = dataclasses.replace(config, trials=args.trials)
+        config, runs, saved = read_saved(out, args.trials)
+        eval_trial_time = saved.get("eval_trial_time", args.eval_trial_time)
     else:
         config = T.config_from_args(args, "serial")
         eval_trial_time = args.eval_trial_time
