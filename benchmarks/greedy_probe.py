@@ -1,0 +1,137 @@
+"""Two probes of how far one greedy trial tells what a learned policy does (C MuJoCo).
+
+``--paths``: the greedy policy (t = 0, no learning) on the training track at 16 evenly spaced
+yaws in [0°, 15°], direct side, run twice: by the serial trainer (``SerialTrainer.trial``, one
+model whose step is moved to each yaw, as in training) and by ``evaluate`` (a model compiled
+for each yaw's scene). The two models differ only by float rounding of the step's pose (about
+3·10⁻⁶ m); the row gives both successes, and the first decision where the action sequences
+part, at the first yaw where the outcomes differ.
+
+``--margin M`` (and ``--hold K``): the paper's 14 cases under a greedy policy with hysteresis,
+an evaluation beyond eq. (3): the previous action is kept while its Q-value is within M
+(m²/s²) of the largest, and a crossing action once chosen is kept for K decisions. M = 0,
+K = 1 is eq. (3) itself. One JSON line per run folder::
+
+    python benchmarks/greedy_probe.py --paths RUN...
+    python benchmarks/greedy_probe.py --margin 0.003 RUN...
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+
+from wheelleg_mjx import configure_jax, serial, symmetry
+from wheelleg_mjx import controller as ctl
+from wheelleg_mjx import evaluate as EV
+from wheelleg_mjx.cli import Parser
+from wheelleg_mjx.policy import Policy, load_policy
+
+YAWS = np.linspace(0.0, 15.0, 16)
+
+
+def config(seconds: float = 60.0) -> EV.E.EnvConfig:
+    c = EV.E.EnvConfig()
+    return dataclasses.replace(c, learner=dataclasses.replace(c.learner, max_trial_time=seconds))
+
+
+class Sticky(EV.Greedy):
+    """:class:`evaluate.Greedy` with hysteresis: keep the previous physical action while its
+    Q-value is within ``margin`` of the largest; hold a crossing action ``hold`` decisions."""
+
+    def __init__(self, policy: Policy, start_speed: float, margin: float, hold: int = 1):
+        super().__init__(policy, start_speed)
+        self.margin, self.hold = margin, hold
+        self.prev, self.left = -1, 0
+
+    def __call__(self, info, robot) -> int:
+        if info is None:
+            self.prev, self.left = -1, 0
+            return super().__call__(info, robot)
+        if super().__call__(info, robot) == ctl.ADVANCE and not self.learning:
+            return ctl.ADVANCE
+        if self.left > 0:
+            self.left -= 1
+            return self.prev
+        q = self.policy.q_values(info.fx, info.beta)
+        a = int(symmetry.greedy_from_q(q))
+        if self.prev >= 0:
+            kept = int(symmetry.physical_action(self.prev, info.beta))  # its symmetric id
+            if q[kept] >= q[a] - self.margin:
+                a = kept
+        action = int(symmetry.physical_action(a, info.beta))
+        if action != self.prev and action != ctl.ADVANCE:
+            self.left = self.hold - 1
+        self.prev = action
+        return action
+
+
+def margin_row(run: pathlib.Path, margin: float, hold: int) -> dict:
+    cfg, policy = config(), load_policy(run)
+    ev, cases = EV.Evaluator(cfg), EV.paper_suite()
+    rows = [ev.run(Sticky(policy, cfg.learner.start_speed, margin, hold), c) for c in cases]
+    return {
+        "run": str(run),
+        "margin": margin,
+        "hold": hold,
+        "crossed": sum(r["success"] for r in rows),
+        "failed": [r["case"] for r in rows if not r["success"]],
+    }
+
+
+def paths_row(run: pathlib.Path) -> dict:
+    cfg, policy = config(), load_policy(run)
+    trainer = serial.SerialTrainer(cfg)
+    trainer.weights = jnp.asarray(policy.weights, jnp.float32)
+    ev = EV.Evaluator(cfg)
+    out: dict = {"run": str(run), "yaws": YAWS.tolist(), "trainer": [], "evaluate": []}
+    parted = None
+    for yaw in YAWS:
+        r = trainer.trial(0.0, yaw=float(yaw), learn=False)
+        greedy, seen = EV.Greedy(policy, cfg.learner.start_speed), []
+
+        def on_decision(robot, action, greedy=greedy, seen=seen):
+            if greedy.learning:
+                seen.append(action)
+
+        e = ev.run(greedy, EV.Case.of("training", 0, yaw=float(yaw)), on_decision=on_decision)
+        out["trainer"].append(r["outcome"])
+        out["evaluate"].append(e["outcome"])
+        if parted is None and (r["outcome"] == "success") != e["success"]:
+            pairs = enumerate(zip(r["actions"], seen, strict=False))
+            k = next((i for i, (a, b) in pairs if a != b), None)
+            parted = {"yaw": float(yaw), "decision": k}
+    out["trainer_successes"] = out["trainer"].count("success")
+    out["evaluate_successes"] = out["evaluate"].count("success")
+    out["first_parting"] = parted
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    configure_jax()
+    p = Parser(prog="benchmarks/greedy_probe.py", description=__doc__.splitlines()[0])
+    p.add_argument("runs", nargs="+", type=pathlib.Path, help="run folders (policy.npz)")
+    p.add_argument("--paths", action="store_true", help="trainer's path against evaluate's")
+    p.add_argument("--margin", type=float, default=0.0, help="hysteresis margin (m²/s²)")
+    p.add_argument("--hold", type=int, default=1, help="decisions a crossing action is held")
+    args = p.parse_args(argv)
+    if not (np.isfinite(args.margin) and args.margin >= 0):
+        p.error(f"--margin must be >= 0, got {args.margin}")
+    if args.hold < 1:
+        p.error(f"--hold must be >= 1, got {args.hold}")
+    for run in args.runs:
+        if not (run / "policy.npz").is_file():
+            p.error(f"{run}: no policy.npz")
+    for run in args.runs:
+        row = paths_row(run) if args.paths else margin_row(run, args.margin, args.hold)
+        print(json.dumps(row), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
