@@ -210,6 +210,35 @@ def test_rule_crosses_the_training_track_at_yaw_7_5():
     assert r["end"]["x_m"] == pytest.approx(r["distance_m"])  # the robot starts at x = 0
 
 
+def _probe_actions(evaluator, controller) -> list[int]:
+    """Physical actions of ``controller`` on the training track at yaw 0 (25 s)."""
+    seen: list[int] = []
+    evaluator.run(
+        controller, ev.Case.of("training", yaw=0.0), on_decision=lambda r, a: seen.append(a)
+    )
+    return seen
+
+
+def test_greedy_with_hysteresis_is_eq3_at_margin_0_and_holds_at_a_large_one(evaluator):
+    """benchmarks/greedy_probe.py: at margin 0 and no hold its greedy is evaluate's eq. (3),
+    action for action, with a committed learned policy; with a margin larger than any Q-value
+    gap it keeps the first learning decision's action for the whole trial."""
+    from test_train import load_script
+
+    from wheelleg_mjx.policy import load_policy
+
+    root = pathlib.Path(__file__).parent.parent
+    probe = load_script(root / "benchmarks" / "greedy_probe.py")
+    policy = load_policy(root / "benchmarks/results/serial-cpu-2026-12-17/defaults-seed1")
+    v0 = evaluator.config.learner.start_speed
+    greedy = _probe_actions(evaluator, ev.Greedy(policy, v0))
+    assert _probe_actions(evaluator, probe.Sticky(policy, v0, margin=0.0)) == greedy
+    assert len(set(greedy)) > 2  # the greedy policy itself switches actions
+    sticky = _probe_actions(evaluator, probe.Sticky(policy, v0, margin=10.0))
+    first = next(i for i, a in enumerate(sticky) if a != sticky[0]) if len(set(sticky)) > 1 else 0
+    assert len(set(sticky[first:])) == 1
+
+
 def test_action_1_alone_fails_the_training_track_and_the_cylinder(evaluator):
     """Always action 1 never gets all four wheels over. On the track (25 s, where the
     README's 40 s run has no wheel up before 38 s) it stalls with its front wheels against

@@ -366,7 +366,10 @@ class LearnerParams:
         "paper: eq. (6) has one temperature. Below 1 is an option beyond the paper (a "
         "temperature schedule): the t of a training trial is t · temperature_decay^k after k "
         "completed trials, as α follows alpha_decay, so that the last trials are nearly "
-        "greedy and the greedy policy's own loops are met, and unlearned, in training",
+        "greedy and the greedy policy's own loops are met, and unlearned, in training. "
+        "Measured 2026-12-18 with the serial learner (C MuJoCo, 500 trials of 40 s, seeds 0-4 "
+        "paired with the defaults): at 0.99, 960 against 553 training successes, and greedy "
+        "policies crossing 40 against 48 of the paper's 70 cases (docs/calibration.md)",
         "factor on t of eq. (6) after every completed trial",
     )
     force_scale: float = param(
