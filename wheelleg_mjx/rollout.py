@@ -21,6 +21,20 @@ and resume go chunk by chunk. Nothing here writes files: the loop, the checkpoin
 metrics are :mod:`wheelleg_mjx.runner`'s.
 
 Batching rule for the shared weights: see :func:`wheelleg_mjx.nrbf.q_learning_step`.
+
+Several devices (``devices`` of :func:`make_trainer`): the chunk program is split over a
+:class:`jax.sharding.Mesh` of the first ``devices`` local devices, with axes ``runs`` and
+``robots`` (:func:`mesh_shape`). The robots' arrays are sharded over the robot axis (and, for
+R stacked runs, their leading axis over the run axis); the learner's state is replicated, a
+stacked one split over the run axis, so that each run's NRBF weights sit on every device that
+holds its robots. Each device steps its own robots: the per-robot functions run under one
+``shard_map`` over the robot axis (:func:`per_robot`), so that no part of the physics, a
+batched Cholesky factorisation included, is replicated. The rest (action choice, the batched
+Q-update, the counts) is written for the whole batch and partitioned by ``jit``: the sums over
+the robots of the update's loads and drives (eq. 9) and of the metrics become all-reduces
+over the robot axis. The result is that of one device up to float rounding (the order of the
+sums); the random draws do not depend on the split (``jax_threefry_partitionable``). With one
+device nothing of this is in the program.
 """
 
 from __future__ import annotations
@@ -34,6 +48,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
@@ -42,6 +58,7 @@ SCHEDULES = ("flow", "rounds")  # TrainConfig.schedule
 BACKENDS = ("mjx", "serial")  # TrainConfig.backend
 FLOW, ROUNDS, ONCE = range(3)  # the chunk's mode (traced)
 NOT_STARTED = -1  # EnvState.outcome of a robot that waits for its first trial
+RUNS, ROBOTS = "runs", "robots"  # the axes of the device mesh
 
 
 @dataclasses.dataclass(frozen=True)
@@ -211,6 +228,7 @@ class Trainer(NamedTuple):
     # (ts, robots, temperature, learn, mode) -> (ts, robots, ChunkMetrics, DecisionTrace)
     run_chunk: Any
     on_decision: DecisionHook
+    devices: int = 1  # local devices the chunk program is split over (mesh_shape)
 
 
 def evaluation_yaws(yaw_max: float, num_envs: int) -> np.ndarray:
@@ -272,17 +290,77 @@ def starts(mode: jax.Array, outcome: jax.Array) -> jax.Array:
     )
 
 
-def make_trainer(config: TrainConfig) -> Trainer:
+def mesh_shape(devices: int, num_envs: int, runs: int | None = None) -> tuple[int, int] | None:
+    """How a chunk program of ``num_envs`` robots (and ``runs`` stacked runs) is split over
+    ``devices`` local devices: the mesh's (run axis, robot axis) sizes, or None for one device
+    (no mesh: the program of a single device).
+
+    The runs go over gcd(runs, devices) devices (1 without runs): independent runs need no
+    communication. Each run's robots go over the rest, devices // gcd, which must divide
+    ``num_envs``; ValueError where it does not, or ``devices`` is not in [1, local devices].
+    """
+    local = jax.local_device_count()
+    if not (isinstance(devices, int) and 1 <= devices <= local):
+        raise ValueError(f"devices must be between 1 and the {local} local devices, got {devices}")
+    if devices == 1:
+        return None
+    across_runs = 1 if runs is None else math.gcd(runs, devices)
+    across_robots = devices // across_runs
+    if num_envs % across_robots:
+        raise ValueError(f"{num_envs} robots cannot be split evenly over {across_robots} devices")
+    return across_runs, across_robots
+
+
+def device_mesh(shape: tuple[int, int]) -> Mesh:
+    """The mesh of :func:`mesh_shape` ``shape`` over the first local devices, axes
+    (:data:`RUNS`, :data:`ROBOTS`)."""
+    runs, robots = shape
+    devices = np.asarray(jax.local_devices()[: runs * robots]).reshape(runs, robots)
+    return Mesh(devices, (RUNS, ROBOTS))
+
+
+def per_robot(fn: Callable[..., Any], env: E.Env, mesh: Mesh | None, *xs: Any) -> Any:
+    """``fn(env, *x)``, written for one robot, over the B robots of ``xs`` (pytrees of
+    ``[B, ...]`` arrays): the trainer's one ``vmap``. With a ``mesh``, each device maps its
+    own robots (a ``shard_map`` over :data:`ROBOTS`; a ``vmap`` over stacked runs with
+    ``spmd_axis_name=RUNS`` adds the run axis to it)."""
+    mapped = jax.vmap(fn, in_axes=(None, *[0] * len(xs)))
+    if mesh is None:
+        return mapped(env, *xs)
+    spec = P(ROBOTS)
+    # No collective inside, every output per robot: the varying-axes check (which would ask
+    # MJX's scans to mark their constant initial carries as varying) has nothing to find.
+    local = jax.shard_map(
+        lambda *ys: mapped(env, *ys),
+        mesh=mesh,
+        in_specs=(spec,) * len(xs),
+        out_specs=spec,
+        check_vma=False,
+    )
+    return local(*xs)
+
+
+def make_trainer(config: TrainConfig, devices: int = 1) -> Trainer:
     """Build the environment, the NRBF grid, the optimizer and the jitted chunk.
 
-    Cached on ``config.program`` (values, not identities): runs of one shape share one
-    trainer and so one compilation.
+    ``trainer.run_chunk`` is the program of one device; :func:`compiled_chunk` compiles it
+    split over ``devices`` local devices, for a single run or stacked runs
+    (:func:`mesh_shape`). Cached on ``config.program`` (values, not identities): runs of one
+    shape share one trainer and so one compilation.
     """
-    return _trainer_for(config.program)._replace(config=config)
+    return _trainer_for(config.program, None)._replace(config=config, devices=devices)
 
 
 @functools.cache
-def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
+def _hook_for(program: tuple[E.EnvConfig, int, int]) -> DecisionHook:
+    """The one hook of every program of ``program``'s shape, whatever its split."""
+    return DecisionHook()
+
+
+@functools.cache
+def _trainer_for(
+    program: tuple[E.EnvConfig, int, int], shape: tuple[int, int] | None = None
+) -> Trainer:
     env_config, b, n_chunk = program
     config = TrainConfig(env=env_config, num_envs=b, chunk_decisions=n_chunk)
     env = E.make_env(config.env)
@@ -292,8 +370,8 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
     alpha = nrbf.alpha_schedule(lp)
     pivot_q = env.ix.pivot_q
     n_outcomes = len(E.OUTCOME_NAMES)
-    on_decision = DecisionHook()
-    reset = jax.vmap(E.reset, in_axes=(None, 0))
+    on_decision = _hook_for(program)
+    mesh = None if shape is None else device_mesh(shape)
 
     def decision(c: ChunkCarry, key: jax.Array, temperature, learn, mode) -> ChunkCarry:
         """One decision of all B robots: start the trials due, choose, step, learn, count."""
@@ -305,7 +383,7 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
         start = starts(mode, r.states.outcome)
         drawn = jax.random.uniform(k_yaw, (b,), minval=0.0, maxval=env.config.yaw_max)
         yaw = jnp.where(start & (mode != ONCE), drawn, r.states.yaw)
-        home = reset(env, yaw)
+        home = per_robot(E.reset, env, mesh, yaw)
         states = select(start, home, r.states)
         best_x = jnp.where(start, 0.0, r.best_x)
         prev_a = jnp.where(start, -1, r.prev_a)
@@ -320,8 +398,8 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
             lp, a_sym, a_phys, beta, prev_a, hold, states.learning, temperature
         )
         active = states.outcome == E.RUNNING
-        free = ~jax.vmap(E.touching_obstacle, in_axes=(None, 0))(env, states.data)
-        new_states, dec = jax.vmap(E.decide, in_axes=(None, 0, 0))(env, states, a_phys)
+        free = ~per_robot(E.touching_obstacle, env, mesh, states.data)
+        new_states, dec = per_robot(E.decide, env, mesh, states, a_phys)
         valid = dec.valid
         t = nrbf.Transition(
             s, q, a_sym, dec.reward, dec.fx, dec.beta, dec.terminal, valid, dec.end_value
@@ -414,17 +492,76 @@ def _trainer_for(program: tuple[E.EnvConfig, int, int]) -> Trainer:
 
 
 @functools.cache
-def _compiled(program: tuple[E.EnvConfig, int, int], runs: int | None) -> Any:
-    trainer = _trainer_for(program)
+def _compiled(program: tuple[E.EnvConfig, int, int], runs: int | None, devices: int = 1) -> Any:
+    shape = mesh_shape(devices, program[1], runs)
+    trainer = _trainer_for(program, shape)
     ts = init_train_state(trainer, 0)
     robots = waiting_robots(trainer)
     if runs is None:
         fn, temperature = trainer.run_chunk, jnp.float32(0.0)
     else:
-        fn = jax.jit(jax.vmap(trainer.run_chunk, in_axes=(0, 0, 0, None, None)))
+        spmd = None if shape is None else RUNS
+        fn = jax.vmap(trainer.run_chunk, in_axes=(0, 0, 0, None, None), spmd_axis_name=spmd)
         ts, robots = stack([ts] * runs), stack([robots] * runs)
         temperature = jnp.zeros(runs, jnp.float32)
-    return fn.lower(ts, robots, temperature, True, jnp.int32(FLOW)).compile()
+    if shape is None:
+        fn = fn if runs is None else jax.jit(fn)
+        return fn.lower(ts, robots, temperature, True, jnp.int32(FLOW)).compile()
+    placed = chunk_shardings(device_mesh(shape), runs is not None)
+    fn = jax.jit(
+        fn,
+        in_shardings=(
+            placed.per_run,
+            placed.per_robot,
+            placed.per_run,
+            placed.replicated,
+            placed.replicated,
+        ),
+        out_shardings=(placed.per_run, placed.per_robot, placed.per_run, placed.per_run),
+    )
+    compiled = fn.lower(ts, robots, temperature, True, jnp.int32(FLOW)).compile()
+    return ShardedChunk(compiled, placed)
+
+
+class ChunkShardings(NamedTuple):
+    """Where the arrays of a chunk program split over a mesh live."""
+
+    per_run: NamedSharding  # the learner, temperatures, metrics: replicated; stacked: [R] split
+    per_robot: NamedSharding  # the robots [B, ...] split over ROBOTS ([R, B, ...]: and RUNS)
+    replicated: NamedSharding  # the chunk's mode
+
+
+def chunk_shardings(mesh: Mesh, stacked: bool) -> ChunkShardings:
+    """The shardings of a chunk program on ``mesh``, ``stacked`` with a leading run axis."""
+    lead = (RUNS,) if stacked else ()
+    return ChunkShardings(
+        per_run=NamedSharding(mesh, P(*lead)),
+        per_robot=NamedSharding(mesh, P(*lead, ROBOTS)),
+        replicated=NamedSharding(mesh, P()),
+    )
+
+
+class ShardedChunk:
+    """A chunk program compiled for a mesh. Called as the program itself, it first puts its
+    arguments where the program expects them (a no-op for those already there), so that the
+    loop may hand it arrays of one device (a fresh state, a restored checkpoint)."""
+
+    def __init__(self, compiled: Any, shardings: ChunkShardings) -> None:
+        self.compiled, self.shardings = compiled, shardings
+
+    def __call__(self, ts: TrainState, robots: Robots, temperature, learn, mode):
+        ts, robots = self.place(ts, robots)
+        temperature = jax.device_put(temperature, self.shardings.per_run)
+        mode = jax.device_put(mode, self.shardings.replicated)
+        return self.compiled(ts, robots, temperature, learn, mode)
+
+    def place(self, ts: TrainState, robots: Robots) -> tuple[TrainState, Robots]:
+        """The learner and the robots where the program keeps them."""
+        s = self.shardings
+        return jax.device_put(ts, s.per_run), jax.device_put(robots, s.per_robot)
+
+    def __getattr__(self, name: str) -> Any:  # as_text, cost_analysis, ...
+        return getattr(self.compiled, name)
 
 
 def compiled_chunk(trainer: Trainer, runs: int | None = None) -> Any:
@@ -433,10 +570,20 @@ def compiled_chunk(trainer: Trainer, runs: int | None = None) -> Any:
     DecisionTrace)``; ``mode`` an int32 (:data:`FLOW`, :data:`ROUNDS`, :data:`ONCE`).
 
     With ``runs``, ``vmap``-ped over a leading axis of ``runs`` independent runs (of ``ts``,
-    the robots and the temperatures). Cached on the program's values and ``runs``; one
-    program serves both schedules and the greedy evaluation.
+    the robots and the temperatures). Cached on the program's values, ``runs`` and the
+    trainer's devices; one program serves both schedules and the greedy evaluation. On
+    several devices it is a :class:`ShardedChunk`, split as :func:`mesh_shape` says for
+    ``runs`` (ValueError where the robots cannot be).
     """
-    return _compiled(trainer.config.program, runs)
+    return _compiled(trainer.config.program, runs, trainer.devices)
+
+
+def place(compiled: Any, ts: TrainState, robots: Robots) -> tuple[TrainState, Robots]:
+    """``ts`` and ``robots`` where the chunk program ``compiled`` keeps them: as they are on
+    one device, split as the program is on several (:class:`ShardedChunk`)."""
+    if isinstance(compiled, ShardedChunk):
+        return compiled.place(ts, robots)
+    return ts, robots
 
 
 def stack(trees: list[Any]) -> Any:

@@ -39,6 +39,8 @@ from wheelleg_mjx.rollout import (
     greedy_evaluation,
     init_train_state,
     make_trainer,
+    mesh_shape,
+    place,
     stack,
     waiting_robots,
 )
@@ -57,6 +59,33 @@ EvalFn = Callable[[TrainState, ChunkMetrics, bool, float], None]
 
 class UsageError(Exception):
     """Bad input: reported as one line, exit code 2."""
+
+
+def check_devices(devices: int | None, num_envs: int, runs: int | None = None) -> int:
+    """The local devices a training is split over, ``devices`` or (None) all of them; a
+    UsageError naming the numbers where they are not there or the robots (of each of the
+    ``runs``) cannot be split evenly over them (:func:`wheelleg_mjx.rollout.mesh_shape`)."""
+    local = jax.local_device_count()
+    n = local if devices is None else devices
+    if n < 1:
+        raise UsageError(f"--devices must be a positive integer, got {n}")
+    if n > local:
+        raise UsageError(f"--devices {n}: this machine has {local} local device(s)")
+    try:
+        mesh_shape(n, num_envs, runs)
+    except ValueError:
+        if runs is None:
+            raise UsageError(
+                f"--num-envs {num_envs} cannot be split evenly over {n} devices: give a "
+                f"multiple of {n}, or --devices"
+            ) from None
+        across_runs = math.gcd(runs, n)
+        raise UsageError(
+            f"--num-envs {num_envs} of {runs} runs cannot be split evenly over {n} devices "
+            f"(the runs go over {across_runs} of them, each run's robots over "
+            f"{n // across_runs}): give a multiple of {n // across_runs}, or --devices"
+        ) from None
+    return n
 
 
 @dataclasses.dataclass(frozen=True)
@@ -249,6 +278,7 @@ def train(
     progress_fn: ProgressFn | None = None,
     eval_fn: EvalFn | None = None,
     runs: Sequence[Run] | None = None,
+    devices: int | None = None,
 ) -> TrainState:
     """Run (or resume) training of ``config`` into ``out``; returns the final state.
 
@@ -261,10 +291,14 @@ def train(
     ``resume`` continues, and the state returned is stacked along a leading run axis. A run
     that has completed its trials keeps its state while the others go on, so that each is
     the run ``train`` would make alone.
+
+    The robots (and the runs) are split over ``devices`` local devices (None: all of them;
+    :func:`check_devices`); up to float rounding, the run does not depend on how many.
     """
     out = pathlib.Path(out)
     runs = None if runs is None else list(runs)
-    trainer = make_trainer(config)
+    devices = check_devices(devices, config.num_envs, None if runs is None else len(runs))
+    trainer = make_trainer(config, devices)
     stacked = runs is not None
     mode = jnp.int32(config.mode)
     if stacked:
@@ -305,6 +339,8 @@ def train(
     managers = [checkpointer(folder) for folder in folders]
     stacked_manager = checkpointer(out) if stacked else None
     device = jax.devices()[0].platform
+    if devices > 1:
+        device = f"{devices} {device} devices"
 
     def save_checkpoints(ts: TrainState, robots: Robots) -> None:
         step = chunks_done(ts)
@@ -337,6 +373,7 @@ def train(
             f"compiled the chunk of {config.chunk_decisions} decisions in "
             f"{time.perf_counter() - t0:.1f} s ({what} on {device}, {config.schedule} schedule)"
         )
+        ts, robots = place(compiled, ts, robots)  # a restored checkpoint's too
         while np.any(trials_done(ts) < config.trials):
             training = trials_done(ts) < config.trials  # [R]: the runs still training
             t = time.perf_counter()
