@@ -4,7 +4,8 @@ A reproduction is a set of *runs*: every Boltzmann temperature of ``--temperatur
 the one of ``--temperature``) with each of ``--seeds`` seeds. Each run is one complete,
 independent training run of :mod:`wheelleg_mjx.train` (its own weights, α schedule, PRNG stream
 and ``--num-envs`` robots); the runs are stacked and the trainer's jitted chunk of flowing
-trials is ``vmap``-ped over them, so R runs of B robots cost one batch of R·B robots. The run
+trials is ``vmap``-ped over them, so R runs of B robots cost one batch of R·B robots, split
+over the local devices (``--devices``: the runs first, then each run's robots). The run
 (t, seed) is the same computation as ``python -m wheelleg_mjx.train --temperature t --seed
 seed`` with the same other flags (tested). Every temperature gets the same seeds, so
 temperatures compare paired.
@@ -57,6 +58,7 @@ from wheelleg_mjx.runner import (
     CHECKPOINT_DIR,
     Run,
     UsageError,
+    check_devices,
     checkpointer,
     mean_sd,
     regular_share,
@@ -135,18 +137,23 @@ def reproduce(
     out: pathlib.Path,
     resume: bool = False,
     log=print,
+    devices: int | None = None,
 ) -> dict[str, Any]:
     """Train the independent ``runs`` of ``config`` at once, then evaluate each greedily.
 
     ``config.env.learner.temperature`` and ``config.seed`` are ignored: each run has its own.
     The training is :func:`wheelleg_mjx.runner.train` with ``runs``; this adds the summary over runs
     (``results.json``), the greedy evaluation on the mirrored track and the learning curve.
+    The runs and their robots are split over ``devices`` local devices (None: all of them;
+    :func:`wheelleg_mjx.rollout.mesh_shape`).
     """
     out = pathlib.Path(out)
+    devices = check_devices(devices, config.num_envs, len(runs))
     results: dict[str, Any] = {
         "config": config.to_json(),
         "runs": [dataclasses.asdict(r) for r in runs],
         "device": jax.devices()[0].device_kind,
+        "devices": devices,
         "chunks": [],
     }
     if resume:
@@ -166,7 +173,7 @@ def reproduce(
     def on_eval(ts: TrainState, first: ChunkMetrics, final: bool, seconds: float) -> None:
         t = time.perf_counter()
         summary = _side_summary(first, config)
-        m = greedy_evaluation(make_trainer(mirrored(config)), ts, len(runs))
+        m = greedy_evaluation(make_trainer(mirrored(config), devices), ts, len(runs))
         summary["mirrored"] = _side_summary(m, config)
         summary["success_rate_both_sides_per_run"] = [
             (a + b) / 2
@@ -199,7 +206,9 @@ def reproduce(
         for temp, vals in _by_temperature(runs, shares).items():
             log(f"{indent}t = {temp:g}: action 1 away from the obstacles {mean_sd(vals)}")
 
-    ts = train(config, out, resume, log, progress_fn=on_chunk, eval_fn=on_eval, runs=runs)
+    ts = train(
+        config, out, resume, log, progress_fn=on_chunk, eval_fn=on_eval, runs=runs, devices=devices
+    )
     np.save(out / WEIGHTS_FILE, np.asarray(ts.weights))
     g = results["greedy"]
     log(f"greedy evaluation ({config.num_envs} yaws in [0, {config.env.yaw_max}]°):")
@@ -327,9 +336,9 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(backend=None)  # mjx, unless --resume finds a serial reproduction
     p.prog = "python -m wheelleg_mjx.reproduce"
     p.description = (
-        "Train many independent runs of the paper's learner (seeds × temperatures) at once on "
-        "one device (--backend mjx), or as serial runs, one process per CPU core (--backend "
-        "serial), then evaluate each greedy policy over the step yaws."
+        "Train many independent runs of the paper's learner (seeds × temperatures) at once in "
+        "one program over the local GPUs (--backend mjx), or as serial runs, one process per "
+        "CPU core (--backend serial), then evaluate each greedy policy over the step yaws."
     )
     p.add_argument(
         "--seeds",
@@ -345,6 +354,12 @@ def _parser() -> argparse.ArgumentParser:
         help="Boltzmann temperatures to compare, each with every seed (default: --temperature)",
     )
     p.add_argument("--first-seed", type=int, dest="seed", help="the first seed (as --seed)")
+    devices = next(a for a in p._actions if a.dest == "devices")
+    devices.help = (
+        "mjx: local devices (GPUs) the runs and their robots are split over: the runs over "
+        "gcd(runs, N) of them, each run's robots over the rest, which must divide --num-envs "
+        "(default: every local device)"
+    )
     p.add_argument(
         "--jobs",
         type=int,
@@ -413,7 +428,7 @@ def main(argv: list[str] | None = None) -> int:
             out = args.out or pathlib.Path("runs") / f"reproduce-{time.strftime('%Y%m%d-%H%M%S')}"
             if (out / RESULTS_FILE).exists():
                 raise UsageError(f"--out {out} already holds a reproduction; use --resume {out}")
-        reproduce(config, runs, out, resume=args.resume is not None)
+        reproduce(config, runs, out, resume=args.resume is not None, devices=args.devices)
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

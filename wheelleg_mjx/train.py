@@ -95,6 +95,14 @@ def parser(default_backend: str = "auto") -> argparse.ArgumentParser:
         f"ends (default {d.num_envs})",
     )
     p.add_argument(
+        "--devices",
+        type=int,
+        default=None,
+        metavar="N",
+        help="mjx: local devices (GPUs) the robots are split over; N must divide --num-envs "
+        "(default: every local device)",
+    )
+    p.add_argument(
         "--trials",
         type=int,
         default=d.trials,
@@ -211,6 +219,7 @@ def serial_warning(args: argparse.Namespace) -> str | None:
         flag
         for flag, name in (
             ("--num-envs", "num_envs"),
+            ("--devices", "devices"),
             ("--chunk-decisions", "chunk_decisions"),
             ("--schedule", "schedule"),
             ("--eval-every", "eval_every"),
@@ -266,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
             err = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
             print(serial.final_evaluation(trainer, out, args.eval_trial_time, log=err))
         else:
-            train(config, out, resume=args.resume is not None)
+            train(config, out, resume=args.resume is not None, devices=args.devices)
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
