@@ -9,7 +9,10 @@ Measures, on whatever machine runs it:
    jitted control step from Python every millisecond (its earlier, slower form); and bare
    ``mj_step`` as the serial ceiling (the "of ceiling" column of the serial rows);
 2. the MJX trainer with one environment;
-3. the MJX trainer at larger batches (``--sizes``), until memory runs out;
+3. the MJX trainer at larger batches (``--sizes``), until memory runs out; with ``--devices``
+   at each batch size split over each of those numbers of local devices (GPUs) too, each
+   row's ``scaling_efficiency`` its steps/s ÷ (N × the one-device row's steps/s at the same
+   batch) and ``weak_scaling_efficiency`` the same against one device at batch ÷ N;
 4. the ceiling: bare ``mjx.step`` rollouts of the same model at the same batch sizes, two
    ways: robots at rest (zero commands, as in every earlier measurement), and robots replaying
    commands recorded from the controller under the trainer's own policy ("replay": the
@@ -26,6 +29,8 @@ trainer's fraction of both ceilings. Prints a table, writes JSON and a log-log p
 
     python benchmarks/throughput.py                 # full sweep (for a GPU)
     python benchmarks/throughput.py --quick         # CPU run: one size, five XLA programs
+    python benchmarks/throughput.py --sizes 16384,131072 --devices 1,2,4,8 --serial-trials 0 \
+        --no-ceiling --compare-envs 0               # scaling over 1, 2, 4 and 8 GPUs
 """
 
 from __future__ import annotations
@@ -139,9 +144,15 @@ def _action_shares(counts) -> list[float]:
     return (counts / max(counts.sum(), 1.0)).round(4).tolist()
 
 
-def bench_trainer(config: E.EnvConfig, b: int) -> tuple[dict, jax.Array]:
+def trainer_name(devices: int) -> str:
+    """The row name of the MJX trainer split over ``devices`` local devices."""
+    return "MJX trainer" if devices == 1 else f"MJX trainer, {devices} devices"
+
+
+def bench_trainer(config: E.EnvConfig, b: int, devices: int = 1) -> tuple[dict, jax.Array]:
     """(2)/(3) one jitted chunk of the MJX trainer at batch ``b`` (flowing trials, a chunk as
-    long as one full trial), after a warm-up chunk.
+    long as one full trial), after a warm-up chunk; the robots split over ``devices`` local
+    devices (:func:`wheelleg_mjx.rollout.mesh_shape`).
 
     Returns the row and the weights the timed chunk started from (the warm-up chunk has
     learned), which the replay ceiling drives its robots with. The row's ``action_shares`` are
@@ -151,7 +162,7 @@ def bench_trainer(config: E.EnvConfig, b: int) -> tuple[dict, jax.Array]:
     cfg = rollout.TrainConfig(
         env=config, num_envs=b, trials=b, chunk_decisions=config.decisions_per_trial
     )
-    trainer = rollout.make_trainer(cfg)
+    trainer = rollout.make_trainer(cfg, devices)
     ts = rollout.init_train_state(trainer, 0)
     robots = rollout.waiting_robots(trainer)
     t = time.perf_counter()
@@ -167,7 +178,8 @@ def bench_trainer(config: E.EnvConfig, b: int) -> tuple[dict, jax.Array]:
     jax.block_until_ready(ts.weights)
     run_s = time.perf_counter() - t
     steps = cfg.physics_steps(np.asarray(m.decisions))
-    row = _row("MJX trainer", b, compile_s, run_s, steps)
+    row = _row(trainer_name(devices), b, compile_s, run_s, steps)
+    row["devices"] = devices
     row["blowups"] = int(np.asarray(m.outcomes)[E.BLOWUP])
     row["action_shares"] = _action_shares(np.asarray(m.action_counts))
     return row, weights
@@ -348,6 +360,7 @@ def derive(rows: list[dict], config: E.EnvConfig) -> None:
         for r in rows
         if r["name"] == "bare mjx.step, replay" and "steps_per_s" in r
     }
+    one_device = {r["num_envs"]: r["steps_per_s"] for r in rows if r["name"] == "MJX trainer"}
     for r in rows:
         if "steps_per_s" not in r:
             continue
@@ -361,6 +374,11 @@ def derive(rows: list[dict], config: E.EnvConfig) -> None:
             r["fraction_of_ceiling"] = sps / ceiling[r["num_envs"]]
         if r["name"] == "MJX trainer" and r["num_envs"] in replay:
             r["fraction_of_replay_ceiling"] = sps / replay[r["num_envs"]]
+        n = r.get("devices", 1)
+        if n > 1 and r["num_envs"] in one_device:
+            r["scaling_efficiency"] = sps / (n * one_device[r["num_envs"]])
+        if n > 1 and r["num_envs"] // n in one_device:
+            r["weak_scaling_efficiency"] = sps / (n * one_device[r["num_envs"] // n])
 
 
 def measure(
@@ -372,10 +390,13 @@ def measure(
     compare_envs: int = 0,
     compare_trial_time: float | None = None,
     compare_chunks: int = 2,
+    devices: Sequence[int] = (1,),
 ) -> list[dict]:
     """Every measurement of one run, in order: the serial rows (:func:`bench_serial`, with
     ``serial_trials`` ≥ 1), then at each batch size the MJX trainer and, with ``ceiling``, both
-    bare-physics ceilings, until device memory runs out (an ``error`` row says where); then,
+    bare-physics ceilings, until device memory runs out (an ``error`` row says where); the
+    trainer once per number of local ``devices``, in order (the ceilings on one device; where
+    one number runs out of memory the next is still tried); then,
     with ``compare_envs`` ≥ 1 and memory left, flowing trials against rounds
     (:func:`bench_schedules`: ``compare_envs`` robots, ``compare_chunks`` timed chunks of
     trials limited to ``compare_trial_time`` s, default the package's).
@@ -396,12 +417,14 @@ def measure(
             on_row(rows)
     for b in sizes:
         weights = nrbf.init_weights()  # replaced by the trainer's, once it has run at b
-        for name in ("MJX trainer", "bare mjx.step", "bare mjx.step, replay"):
-            if name != "MJX trainer" and not ceiling:
+        trainers = [trainer_name(n) for n in devices]
+        for name in (*trainers, "bare mjx.step", "bare mjx.step, replay"):
+            if name not in trainers and not ceiling:
                 continue
             try:
-                if name == "MJX trainer":
-                    row, weights = bench_trainer(config, b)
+                if name in trainers:
+                    row, trained = bench_trainer(config, b, devices[trainers.index(name)])
+                    weights = trained if name == trainers[0] else weights
                 elif name == "bare mjx.step":
                     row = bench_ceiling(config, b)
                 else:
@@ -419,6 +442,9 @@ def measure(
                 if not _is_oom(e):
                     raise
                 rows.append({"name": name, "num_envs": b, "error": "out of device memory"})
+                if name in trainers[:-1]:  # more devices, more memory: they may still fit
+                    print(f"  {name} @ {b}: out of device memory", flush=True)
+                    continue
                 print(f"  {name} @ {b}: out of device memory; stopping the sweep", flush=True)
                 return rows
             finally:
@@ -459,6 +485,8 @@ def table(rows: list[dict]) -> str:
         frac = f"{of:10.0%}" if of is not None else f"{'':>10s}"
         if "fraction_of_replay_ceiling" in r:
             frac += f" {r['fraction_of_replay_ceiling']:9.0%}"
+        if "scaling_efficiency" in r:
+            frac += f"  efficiency {r['scaling_efficiency']:.0%}"
         speedup = f"{r['speedup_over_serial']:8.1f}×" if "speedup_over_serial" in r else " " * 9
         lines.append(
             f"{r['name']:26s} {r['num_envs']:6d} {r['compile_s']:9.1f} {r['steps_per_s']:11.3g} "
@@ -477,8 +505,10 @@ def plot(rows: list[dict], path: pathlib.Path, device: str) -> bool:
     except ImportError:
         return False
     fig, ax = plt.subplots(figsize=(6, 4))
+    split = sorted({r["devices"] for r in rows if r.get("devices", 1) > 1})
     for name, marker in (
         ("MJX trainer", "o-"),
+        *((trainer_name(n), "o-") for n in split),
         ("bare mjx.step", "s--"),
         ("bare mjx.step, replay", "^:"),
     ):
@@ -557,6 +587,15 @@ def main(argv: list[str] | None = None) -> int:
         default=2,
         help="timed chunks of each schedule, each one trial long (default 2)",
     )
+    p.add_argument(
+        "--devices",
+        type=str,
+        default="1",
+        metavar="N1,N2,...",
+        help="comma-separated numbers of local devices (GPUs) to split the MJX trainer's "
+        "robots over, each row's steps/s set against one device's (default 1; each must "
+        "divide every size)",
+    )
     tuning = p.add_argument_group("tuning knobs (defaults are the package's)")
     tuning.add_argument("--iterations", type=int, default=None, help="constraint solver iterations")
     tuning.add_argument("--ls-iterations", type=int, default=None, help="line-search iterations")
@@ -587,6 +626,17 @@ def main(argv: list[str] | None = None) -> int:
         sizes = parse_sizes(args.sizes)
     except ValueError as e:
         p.error(str(e))
+    try:
+        devices = parse_sizes(args.devices)
+    except ValueError as e:
+        p.error(str(e).replace("--sizes", "--devices"))
+    local = jax.local_device_count()
+    for n in devices:
+        if n > local:
+            p.error(f"--devices {n}: this machine has {local} local device(s)")
+        for b in sizes:
+            if b % n:
+                p.error(f"--sizes {b} cannot be split evenly over {n} devices (--devices {n})")
     if args.quick:
         args.trial_time, args.serial_trials = 0.6, 1
     if args.compare_envs is None:
@@ -653,6 +703,7 @@ def main(argv: list[str] | None = None) -> int:
                 "matmul_precision": args.matmul_precision,
                 "xla_flags": os.environ.get("XLA_FLAGS", ""),
             },
+            "devices": devices,
             "compare": {
                 "num_envs": args.compare_envs,
                 "trial_time_s": args.compare_trial_time,
@@ -671,6 +722,7 @@ def main(argv: list[str] | None = None) -> int:
         compare_envs=0 if args.serial_only else args.compare_envs,
         compare_trial_time=args.compare_trial_time,
         compare_chunks=args.compare_chunks,
+        devices=devices,
     )
     print(table(rows))
     png = args.out.with_suffix(".png")
