@@ -349,7 +349,9 @@ def sequential_q_learning(
     weights before it), so that B robots make B updates per decision, as B trials run one
     after another would, where the "mean" rule makes one. All B use α(trials_done). Invalid
     transitions change nothing, even with non-finite entries. A ``lax.scan`` over the batch:
-    it costs B small sequential steps per decision.
+    it costs B small sequential steps per decision. Serial over the robots, it is refused
+    where the trainer would split a run's robots over devices
+    (:func:`wheelleg_mjx.rollout.compiled_chunk`).
     """
     phi, phi_next = features(t.s, grid), features(s_next, grid)  # [B, N]; independent of w
     trials_done = learner.trials_done

@@ -148,7 +148,8 @@ def reproduce(
     :func:`wheelleg_mjx.rollout.mesh_shape`).
     """
     out = pathlib.Path(out)
-    devices = check_devices(devices, config.num_envs, len(runs))
+    sequential = config.env.learner.batch_update == "sequential"
+    devices = check_devices(devices, config.num_envs, len(runs), sequential)
     results: dict[str, Any] = {
         "config": config.to_json(),
         "runs": [dataclasses.asdict(r) for r in runs],

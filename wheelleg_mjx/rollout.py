@@ -59,6 +59,10 @@ BACKENDS = ("mjx", "serial")  # TrainConfig.backend
 FLOW, ROUNDS, ONCE = range(3)  # the chunk's mode (traced)
 NOT_STARTED = -1  # EnvState.outcome of a robot that waits for its first trial
 RUNS, ROBOTS = "runs", "robots"  # the axes of the device mesh
+SEQUENTIAL_UNSPLIT = (
+    "learner.batch_update=sequential applies a run's robots one after another and is not "
+    "split over devices: give --devices 1 (reproduce: a number of devices that divides the runs)"
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -494,6 +498,8 @@ def _trainer_for(
 @functools.cache
 def _compiled(program: tuple[E.EnvConfig, int, int], runs: int | None, devices: int = 1) -> Any:
     shape = mesh_shape(devices, program[1], runs)
+    if shape is not None and shape[1] > 1 and program[0].learner.batch_update == "sequential":
+        raise ValueError(SEQUENTIAL_UNSPLIT)
     trainer = _trainer_for(program, shape)
     ts = init_train_state(trainer, 0)
     robots = waiting_robots(trainer)
@@ -573,7 +579,9 @@ def compiled_chunk(trainer: Trainer, runs: int | None = None) -> Any:
     the robots and the temperatures). Cached on the program's values, ``runs`` and the
     trainer's devices; one program serves both schedules and the greedy evaluation. On
     several devices it is a :class:`ShardedChunk`, split as :func:`mesh_shape` says for
-    ``runs`` (ValueError where the robots cannot be).
+    ``runs`` (ValueError where the robots cannot be). The ``sequential`` batch rule is refused
+    where a run's robots would be split (ValueError): its B updates run one after another,
+    so there is nothing to split; stacked runs of it may still go over devices of their own.
     """
     return _compiled(trainer.config.program, runs, trainer.devices)
 

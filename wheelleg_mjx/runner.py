@@ -31,6 +31,7 @@ import numpy as np
 from wheelleg_mjx import env as E
 from wheelleg_mjx.policy import POLICY_FILENAME, save_policy
 from wheelleg_mjx.rollout import (
+    SEQUENTIAL_UNSPLIT,
     ChunkMetrics,
     Robots,
     TrainConfig,
@@ -61,10 +62,13 @@ class UsageError(Exception):
     """Bad input: reported as one line, exit code 2."""
 
 
-def check_devices(devices: int | None, num_envs: int, runs: int | None = None) -> int:
+def check_devices(
+    devices: int | None, num_envs: int, runs: int | None = None, sequential: bool = False
+) -> int:
     """The local devices a training is split over, ``devices`` or (None) all of them; a
     UsageError naming the numbers where they are not there or the robots (of each of the
-    ``runs``) cannot be split evenly over them (:func:`wheelleg_mjx.rollout.mesh_shape`)."""
+    ``runs``) cannot be split evenly over them (:func:`wheelleg_mjx.rollout.mesh_shape`), or
+    where the ``sequential`` batch rule would have its robots split."""
     local = jax.local_device_count()
     n = local if devices is None else devices
     if n < 1:
@@ -72,7 +76,7 @@ def check_devices(devices: int | None, num_envs: int, runs: int | None = None) -
     if n > local:
         raise UsageError(f"--devices {n}: this machine has {local} local device(s)")
     try:
-        mesh_shape(n, num_envs, runs)
+        shape = mesh_shape(n, num_envs, runs)
     except ValueError:
         if runs is None:
             raise UsageError(
@@ -85,6 +89,8 @@ def check_devices(devices: int | None, num_envs: int, runs: int | None = None) -
             f"(the runs go over {across_runs} of them, each run's robots over "
             f"{n // across_runs}): give a multiple of {n // across_runs}, or --devices"
         ) from None
+    if sequential and shape is not None and shape[1] > 1:
+        raise UsageError(f"{SEQUENTIAL_UNSPLIT} (--devices {n})")
     return n
 
 
@@ -297,7 +303,10 @@ def train(
     """
     out = pathlib.Path(out)
     runs = None if runs is None else list(runs)
-    devices = check_devices(devices, config.num_envs, None if runs is None else len(runs))
+    sequential = config.env.learner.batch_update == "sequential"
+    devices = check_devices(
+        devices, config.num_envs, None if runs is None else len(runs), sequential
+    )
     trainer = make_trainer(config, devices)
     stacked = runs is not None
     mode = jnp.int32(config.mode)
