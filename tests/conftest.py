@@ -16,7 +16,13 @@ configure_jax()
 SHARED_TRAINER = ("test_reproduce.py", "test_train.py", "test_time_to_policy.py")
 # The modules that compile the most, in order: they start first, so that the workers finish
 # together rather than one waiting on the last long module.
-LONGEST_FIRST = (*SHARED_TRAINER, "test_benchmark.py", "test_model.py", "test_env.py")
+LONGEST_FIRST = (
+    *SHARED_TRAINER,
+    "test_sharding.py",
+    "test_benchmark.py",
+    "test_model.py",
+    "test_env.py",
+)
 
 
 def _module(nodeid: str) -> str:

@@ -243,6 +243,7 @@ def base_results(
         "config": config.to_json(),
         "runs": [dataclasses.asdict(r) for r in runs],
         "device": "cpu",
+        "devices": 1,  # each run on one core of its own process; no accelerator is split
         "backend": "serial",
         "jobs": jobs,
         "run_folders": [f.name for f in folders],
