@@ -395,6 +395,15 @@ def read_saved(out: pathlib.Path, trials: int) -> tuple[TrainConfig, list[Run], 
     return config, runs, saved
 
 
+def _runs_from_args(args: argparse.Namespace) -> list[Run]:
+    """The runs of ``--seeds`` from ``--seed``, each at every temperature of ``--temperatures``
+    (default: ``--temperature`` alone)."""
+    temperatures = [args.temperature]
+    if args.temperatures is not None:
+        temperatures = parse_temperatures(args.temperatures)
+    return make_runs(temperatures, args.seed, args.seeds)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     configure_jax()
@@ -410,22 +419,13 @@ def main(argv: list[str] | None = None) -> int:
         if backend == "serial":
             from wheelleg_mjx import serial_reproduce
 
-            temperatures = [args.temperature]
-            if args.temperatures is not None:
-                temperatures = parse_temperatures(args.temperatures)
-            runs = make_runs(temperatures, args.seed, args.seeds)
-            return serial_reproduce.main_from_args(args, runs)
+            return serial_reproduce.main_from_args(args, _runs_from_args(args))
         if args.resume is not None:
             out = args.resume
             config, runs, _ = read_saved(out, args.trials)
         else:
             config = T.config_from_args(args)
-            temperatures = (
-                [args.temperature]
-                if args.temperatures is None
-                else parse_temperatures(args.temperatures)
-            )
-            runs = make_runs(temperatures, args.seed, args.seeds)
+            runs = _runs_from_args(args)
             out = args.out or pathlib.Path("runs") / f"reproduce-{time.strftime('%Y%m%d-%H%M%S')}"
             if (out / RESULTS_FILE).exists():
                 raise UsageError(f"--out {out} already holds a reproduction; use --resume {out}")
