@@ -1074,7 +1074,8 @@ class SerialSeeds:
             return
         n = str(self.jobs)
         self.argv = ["-m", "wheelleg_mjx.reproduce", "--backend", "serial", "--seeds", n]
-        self.argv += ["--jobs", n, *self.extra, *self.suite.set_argv, "--out", str(self.folder)]
+        self.argv += ["--jobs", n, *self.extra, *self.suite.set_argv, "--no-fig6"]
+        self.argv += ["--out", str(self.folder)]  # Fig. 6: afterwards, from its checkpoints
         with self.suite.lock:
             if self.collected:
                 return

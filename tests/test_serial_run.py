@@ -243,3 +243,27 @@ def test_touching_obstacle_agrees_with_c_mujocos_contacts():
             touched += 1
             assert S.touching_obstacle(m, d, pairs), (m.geom(g).name, m.geom(o).name)
     assert touched > 0, "no wheel could be put onto an obstacle"
+
+
+def test_serial_reproduction_draws_fig6_once(tmp_path):
+    """``reproduce --backend serial`` ends with Fig. 6 over its runs' checkpoints (here at 0 and 1
+    trials); resuming the finished reproduction does not evaluate them again."""
+    from wheelleg_mjx import fig6
+
+    out = tmp_path / "repro"
+    flags = ["--backend", "serial", "--seeds", "1", "--jobs", "1", "--trials", "1"]
+    flags += ["--checkpoint-every", "1", "--max-trial-time", "0.6", "--eval-trial-time", "0.3"]
+    r = run_cli(*flags, "--out", str(out), module="wheelleg_mjx.reproduce")
+    assert r.returncode == 0, r.stderr[-2000:]
+    points = json.loads((out / fig6.DATA_FILE).read_text())["points"]
+    assert [(p["seed"], p["trials"]) for p in points] == [(0, 0), (0, 1)]
+    assert set(points[0]["obstacles"]) == {
+        "training track", "cylinder at 10°", "cylinder at 20°", "cylinder at 30°", "beam heap"
+    }  # fmt: skip
+    assert len(points[0]["cases"]) == len(ev.paper_suite()) == 14
+    assert f"Fig. 6 in {out / fig6.PLOT_FILE}" in r.stdout
+    assert (out / fig6.PLOT_FILE).stat().st_size > 10_000
+    r = run_cli("--resume", str(out), module="wheelleg_mjx.reproduce")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"Fig. 6 already in {out / fig6.DATA_FILE}" in r.stdout
+

@@ -392,6 +392,32 @@ def default_folder(runs: Sequence[pathlib.Path]) -> pathlib.Path:
     return pathlib.Path(os.path.commonpath([str(r.resolve()) for r in runs]))
 
 
+def draw(
+    runs: Sequence[pathlib.Path],
+    folder: pathlib.Path,
+    max_trial_time: float | None = None,
+    log: Callable[[str], None] = print,
+    backend: str = "mujoco",
+    jobs: int = 1,
+    scenes: Sequence[str] = OBSTACLE_SCENES,
+) -> list[dict[str, Any]]:
+    """Fig. 6 of ``runs`` (:func:`collect` on the paper's cases of ``scenes``): writes
+    ``folder``/fig6.json (the runs, the summary over seeds, every point) and, where matplotlib
+    is installed, ``folder``/fig6.png; returns the points."""
+    cases = [c for c in ev.paper_suite() if c.scene in scenes]
+    points = collect(runs, cases, max_trial_time, log, backend, jobs=jobs)
+    folder.mkdir(parents=True, exist_ok=True)
+    data = {"runs": [str(r) for r in runs], "summary": over_seeds(points), "points": points}
+    (folder / DATA_FILE).write_text(json.dumps(data, indent=1))
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        log(f"no {PLOT_FILE}: matplotlib is missing (pip install -e '.[plot]')")
+    else:
+        plot(points, folder / PLOT_FILE)
+    return points
+
+
 # ----------------------------------------------------------------------------- the CLI
 
 
@@ -492,22 +518,14 @@ def main(argv: list[str] | None = None) -> int:
         else:
             for run in args.run:
                 sources(run)  # every run readable before the first evaluation
-            cases = [c for c in ev.paper_suite() if c.scene in scenes]
             log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
-            points = collect(
-                args.run, cases, args.max_trial_time, log, args.backend, jobs=args.jobs
-            )
-            folder.mkdir(parents=True, exist_ok=True)
-            data = {
-                "runs": [str(r) for r in args.run],
-                "summary": over_seeds(points),
-                "points": points,
-            }
-            (folder / DATA_FILE).write_text(json.dumps(data, indent=1))
+            draw(args.run, folder, args.max_trial_time, log, args.backend, args.jobs, scenes)
+            print(f"wrote {folder / DATA_FILE} and {folder / PLOT_FILE}")
+            return 0
     except ev.UsageError as e:
         p.error(str(e))
     plot(points, folder / PLOT_FILE)
-    print(f"wrote {folder / DATA_FILE} and {folder / PLOT_FILE}")
+    print(f"wrote {folder / PLOT_FILE}")
     return 0
 
 

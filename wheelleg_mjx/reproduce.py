@@ -31,9 +31,11 @@ reproduction. Each run also writes what ``train`` writes (``config.json``, ``met
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
+import os
 import pathlib
 import sys
 import time
@@ -367,7 +369,36 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="serial: runs trained at once, one process per core (default: os.cpu_count())",
     )
+    p.add_argument(
+        "--fig6",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="at the end, draw the paper's Fig. 6 over the runs (python -m wheelleg_mjx.fig6 "
+        "on OUT, --eval-trial-time seconds per case, on --jobs processes) into OUT/fig6.png "
+        "and fig6.json (default: on with --backend serial, off with mjx, whose runs keep only "
+        "their last two checkpoints)",
+    )
     return p
+
+
+def draw_fig6(out: pathlib.Path, max_trial_time: float, jobs: int, trials: int, log=print) -> None:
+    """Fig. 6 of the reproduction in ``out`` (:func:`wheelleg_mjx.fig6.draw`): every kept
+    checkpoint of every run, greedy in C MuJoCo on the paper's cases, on ``jobs`` processes.
+    Not again where ``out`` holds a Fig. 6 whose every run reaches ``trials`` (a resumed
+    reproduction that had finished)."""
+    from wheelleg_mjx import fig6
+
+    with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+        points = json.loads((out / fig6.DATA_FILE).read_text())["points"]
+        last: dict[str, int] = {}
+        for point in points:
+            last[point["run"]] = max(last.get(point["run"], 0), point["trials"])
+        if last and min(last.values()) >= trials:
+            log(f"Fig. 6 already in {out / fig6.DATA_FILE}")
+            return
+    log(f"Fig. 6: every checkpoint's greedy policy on the paper's cases, {jobs} jobs")
+    fig6.draw([out], out, max_trial_time, log, jobs=jobs)
+    log(f"Fig. 6 in {out / fig6.PLOT_FILE} (its numbers in {out / fig6.DATA_FILE})")
 
 
 def _saved_backend(out: pathlib.Path) -> str | None:
@@ -430,6 +461,8 @@ def main(argv: list[str] | None = None) -> int:
             if (out / RESULTS_FILE).exists():
                 raise UsageError(f"--out {out} already holds a reproduction; use --resume {out}")
         reproduce(config, runs, out, resume=args.resume is not None, devices=args.devices)
+        if args.fig6:
+            draw_fig6(out, args.eval_trial_time, args.jobs or os.cpu_count() or 1, config.trials)
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

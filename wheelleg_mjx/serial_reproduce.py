@@ -41,6 +41,7 @@ from wheelleg_mjx.reproduce import (
     CURVE_FILE,
     RESULTS_FILE,
     Run,
+    draw_fig6,
     greedy_summary,
     mean_sd,
     plot_learning_curve,
@@ -456,6 +457,8 @@ def main_from_args(args: argparse.Namespace, runs: list[Run] | None) -> int:
     except RuntimeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    if args.fig6 is not False:
+        draw_fig6(out, eval_trial_time, jobs, config.trials, log=lambda s: print(s, flush=True))
     return 0
 
 
