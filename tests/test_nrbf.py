@@ -593,3 +593,80 @@ def test_persist_starts_holding_at_the_first_learning_decision():
         2,
         2,
     ]
+
+
+# --- Q(λ), an option beyond the paper ---------------------------------------------------------
+
+
+def _traced_trial(grid: nrbf.Grid, lam: float, traces: bool, valid: np.ndarray, seed: int = 11):
+    """One robot's trial of len(valid) decisions through q_learning_step; with a terminal
+    last transition. Returns (weights, the numpy Q(λ) loop's weights)."""
+    rng = np.random.default_rng(seed)
+    k = len(valid)
+    fx = rng.uniform(-30, 30, (k + 1, 4)).astype(np.float32)
+    beta = rng.uniform(0, 0.4, k + 1).astype(np.float32)
+    actions = rng.integers(0, 7, k).astype(np.int32)
+    rewards = rng.uniform(0, 0.1, k).astype(np.float32)
+    terminal = np.arange(k) == k - 1
+    lp = dataclasses.replace(P, trace_lambda=lam)
+    opt = nrbf.make_optimizer(lp)
+    w = jnp.asarray(rng.normal(0, 0.1, (375, 7)), jnp.float32)
+    w0 = np.asarray(w, np.float64)
+    st = nrbf.LearnerState(w, opt.init(w), jnp.int32(3), jnp.zeros((1, 375, 7)) if traces else None)
+    step = jax.jit(lambda st, t: nrbf.q_learning_step(lp, grid, opt, st, t))
+    s = np.asarray(symmetry.symmetric_state(fx, beta, P.nu), np.float32)
+    for i in range(k):
+        q = nrbf.q_values(st.weights, jnp.asarray(s[i : i + 1]), grid)
+        t = nrbf.Transition(
+            s=jnp.asarray(s[i : i + 1]),
+            q=q,
+            a_sym=jnp.asarray(actions[i : i + 1]),
+            reward=jnp.asarray(rewards[i : i + 1]),
+            fx_next=jnp.asarray(fx[i + 1 : i + 2]),
+            beta_next=jnp.asarray(beta[i + 1 : i + 2]),
+            terminal=jnp.asarray(terminal[i : i + 1]),
+            valid=jnp.asarray(valid[i : i + 1]),
+            end_value=jnp.float32(-0.3),
+        )
+        st = step(st, t)
+    # Naive Q(λ) with accumulating traces, written out (Sutton & Barto, 2nd ed., 12.10).
+    phi = np.asarray(nrbf.features(jnp.asarray(s), grid), np.float64)
+    alpha, e, wn = 0.5 * 0.997**3, np.zeros((375, 7)), w0.copy()
+    for i in range(k):
+        e *= P.gamma * lam
+        if not valid[i]:
+            continue
+        v_next = -0.3 if terminal[i] else (phi[i + 1] @ wn).max()
+        delta = rewards[i] + P.gamma * v_next - phi[i] @ wn[:, actions[i]]
+        e[:, actions[i]] += phi[i]
+        wn = wn + alpha * delta * e
+    return np.asarray(st.weights, np.float64), wn, w0
+
+
+def test_eligibility_traces_against_numpy_q_lambda(grid: nrbf.Grid) -> None:
+    valid = np.array([False, True, True, True, True, True, True, True])
+    got, expected, w0 = _traced_trial(grid, 0.8, True, valid)
+    np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-6)
+    # The traces reach back: one-step Q-learning on the same trial ends elsewhere.
+    one_step, _, _ = _traced_trial(grid, 0.0, False, valid)
+    assert np.abs(got - one_step).max() > 1e-3 and np.abs(got - w0).max() > 1e-3
+
+
+def test_zero_lambda_traces_are_eq9(grid: nrbf.Grid) -> None:
+    valid = np.ones(6, bool)
+    traced, expected, _ = _traced_trial(grid, 0.0, True, valid, seed=12)
+    plain, _, _ = _traced_trial(grid, 0.0, False, valid, seed=12)
+    np.testing.assert_allclose(traced, plain, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(traced, expected, rtol=1e-4, atol=1e-6)
+
+
+def test_invalid_transitions_add_no_trace() -> None:
+    lp = dataclasses.replace(P, trace_lambda=0.5)
+    e = jnp.ones((2, 3, 7))
+    phi = jnp.array([[jnp.nan, 1.0, 0.0], [0.2, 0.8, 0.0]])
+    out = np.asarray(
+        nrbf.accumulate_traces(lp, e, phi, jnp.array([2, 4]), jnp.array([False, True]))
+    )
+    np.testing.assert_allclose(out[0], 0.35)  # γλ = 0.35, nothing added
+    np.testing.assert_allclose(out[1][:, 4], [0.55, 1.15, 0.35])
+    np.testing.assert_allclose(np.delete(out[1], 4, axis=1), 0.35)

@@ -266,4 +266,3 @@ def test_serial_reproduction_draws_fig6_once(tmp_path):
     r = run_cli("--resume", str(out), module="wheelleg_mjx.reproduce")
     assert r.returncode == 0, r.stderr[-2000:]
     assert f"Fig. 6 already in {out / fig6.DATA_FILE}" in r.stdout
-

@@ -417,6 +417,8 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
         ("robot.contact_timeconst=0.001", "contact_timeconst must be at least 2 time steps"),
         ("robot.contact_dampratio=-1", "contact_dampratio positive"),
         ("learner.batch_update=median", "batch_update must be one of mean, sum, sequential"),
+        ("learner.trace_lambda=1.5", r"trace_lambda must lie in \[0, 1\]"),
+        ("learner.trace_lambda=0.9", "serial trainer only"),  # the MJX trainer has no traces
     ):
         with pytest.raises(T.UsageError, match=problem):
             T.config_from_args(T.parser().parse_args(["--set", text]))

@@ -93,6 +93,8 @@ class EnvConfig:
                 f"learner.alpha0 and learner.alpha_decay must lie in (0, 1], got {lp.alpha0} "
                 f"and {lp.alpha_decay}"
             )
+        if not 0 <= lp.trace_lambda <= 1:
+            raise ValueError(f"learner.trace_lambda must lie in [0, 1], got {lp.trace_lambda}")
         if not 0 < lp.temperature_decay <= 1:
             raise ValueError(
                 f"learner.temperature_decay must lie in (0, 1], got {lp.temperature_decay}"

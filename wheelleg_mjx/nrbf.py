@@ -283,6 +283,9 @@ class LearnerState(NamedTuple):
     weights: jax.Array  # [N, 7] NRBF weights
     opt_state: optax.OptState  # optax state (the injected learning rate α)
     trials_done: jax.Array  # [] int32, completed trials (α follows them, not the update count)
+    # [B, N, 7] each robot's eligibility traces in its current trial (``trace_lambda`` > 0,
+    # an option beyond the paper; :func:`accumulate_traces`), None for the paper's eq. (9).
+    traces: jax.Array | None = None
 
 
 class Transition(NamedTuple):
@@ -297,6 +300,39 @@ class Transition(NamedTuple):
     terminal: jax.Array  # [B] bool: the returns end at s'
     valid: jax.Array  # [B] bool: which transitions count
     end_value: jax.Array  # [B] V(s') of a terminal transition (td_error)
+
+
+def accumulate_traces(
+    p: LearnerParams, traces: jax.Array, phi: jax.Array, actions: jax.Array, valid: jax.Array
+) -> jax.Array:
+    """Eligibility traces of Q(λ), an option beyond the paper: e ← γλ·e + φ(s)·[a = a_t].
+
+    traces ``[B, N, 7]`` (zero at a trial's start), phi ``[B, N]`` φ(s) of eq. (8) at the
+    state where the action was chosen, actions ``[B]``, valid ``[B]`` bool -> ``[B, N, 7]``.
+    Accumulating traces, decayed at every decision and never cut at an exploratory action
+    (naive Q(λ); Sutton & Barto, 2nd ed., 12.10): an invalid transition only decays them
+    (NaN φ included). With λ = 0 the trace is φ(s)·[a = a_t], and eq. (9) follows.
+    """
+    valid = jnp.asarray(valid, bool)
+    onehot = valid[:, None] & (actions[:, None] == jnp.arange(N_ACTIONS))  # [B, 7]
+    phi_m = jnp.where(valid[:, None], phi, 0.0)
+    return p.gamma * p.trace_lambda * traces + phi_m[:, :, None] * onehot[:, None, :]
+
+
+def traced_increment(
+    phi: jax.Array, actions: jax.Array, delta: jax.Array, valid: jax.Array, traces: jax.Array
+) -> jax.Array:
+    """The weight increment per unit of α with eligibility traces, ``[N, 7]``.
+
+    Δw = α · Σ_b δ_b·e_b / max(1, A): each robot's TD error δ_b (eq. 5) moves every unit
+    through its traces e_b (:func:`accumulate_traces`, already holding this transition), and
+    A is the load of :func:`batched_increment`, so that with B = 1 this is Q(λ)'s
+    w ← w + α δ e, and with λ = 0 it is :func:`batched_increment` itself.
+    """
+    load, _ = load_and_drive(phi, actions, delta, valid)
+    delta_m = jnp.where(jnp.asarray(valid, bool), delta, 0.0)
+    drive = jnp.einsum("b,bna->na", delta_m, traces)
+    return drive / jnp.maximum(1.0, load)
 
 
 def q_learning_step(
@@ -314,13 +350,18 @@ def q_learning_step(
     exactly. ``trials_done`` is returned as it came: the caller counts the trials.
     """
     s_next = symmetry.symmetric_state(t.fx_next, t.beta_next, p.nu, xp=jnp)
-    if p.batch_update == "sequential":
+    if p.batch_update == "sequential" and learner.traces is None:
         return sequential_q_learning(p, grid, optimizer, learner, t, s_next)
     w = learner.weights
     q_next = q_values(w, s_next, grid)
     q_sa = jnp.take_along_axis(t.q, t.a_sym[:, None], axis=-1)[:, 0]
     delta = td_error(t.reward, q_sa, q_next, p.gamma, t.terminal, t.end_value)  # eq. (5)
     phi = features(t.s, grid)
+    if learner.traces is not None:  # Q(λ), an option beyond the paper
+        traces = accumulate_traces(p, learner.traces, phi, t.a_sym, t.valid)
+        inc = traced_increment(phi, t.a_sym, delta, t.valid, traces)
+        w, opt_state = apply_td_update(optimizer, learner.opt_state, w, inc, learner.trials_done, p)
+        return learner._replace(weights=w, opt_state=opt_state, traces=traces)
     if p.batch_update == "sum":
         alpha = alpha_schedule(p)(learner.trials_done)
         inc = summed_increment(phi, t.a_sym, delta, t.valid, alpha)  # eq. (9), summed

@@ -463,6 +463,18 @@ class LearnerParams:
         "policy (evaluation, t = 0) is unaffected",
         "decisions an exploratory draw of eq. (6) is held",
     )
+    trace_lambda: float = param(
+        0.0,
+        "-",
+        "paper: eq. (5) is one-step Q-learning, so 0. Above 0 is an option beyond the paper "
+        "(eligibility traces, naive Q(λ)): every decision's TD error of eq. (5) also updates "
+        "the state-action pairs of the trial's earlier decisions, each through its trace, "
+        "decayed by γλ per decision and never cut at an exploratory action. A crossing that "
+        "needs one action held for 3-6 decisions, whose first effect is small, is then "
+        "credited to the decisions that started it, not only one decision back. The serial "
+        "trainer only",
+        "λ of the eligibility traces, 0: eq. (9) as the paper writes it",
+    )
     blowup_speed: float = param(
         1e3,
         "m/s or rad/s",

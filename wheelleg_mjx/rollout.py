@@ -98,6 +98,11 @@ class TrainConfig:
             raise ValueError(f"temperature must be >= 0 (0: greedy), got {lp.temperature!r}")
         if not (math.isfinite(lp.max_trial_time) and lp.max_trial_time > 0):
             raise ValueError(f"max trial time must be positive, got {lp.max_trial_time!r}")
+        if self.backend == "mjx" and lp.trace_lambda > 0:
+            raise ValueError(
+                "learner.trace_lambda > 0 (eligibility traces) runs in the serial trainer "
+                "only: use --backend serial"
+            )
 
     @property
     def mode(self) -> int:

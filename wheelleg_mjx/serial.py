@@ -367,7 +367,13 @@ class SerialTrainer:
         switches, best_x, decisions = 0, 0.0, 0
         prev_a, hold = np.asarray([-1], np.int32), np.asarray([0], np.int32)
         t = np.float32(nrbf.trial_temperature(cfg.learner, temperature, self.trials_done))
-        learner = nrbf.LearnerState(self.weights, self.opt_state, np.int32(self.trials_done))
+        # Q(λ)'s traces (an option beyond the paper) start from zero in every trial.
+        traces = None
+        if cfg.learner.trace_lambda > 0:
+            traces = np.zeros((1, *np.shape(self.weights)), np.float32)
+        learner = nrbf.LearnerState(
+            self.weights, self.opt_state, np.int32(self.trials_done), traces
+        )
         for k in range(cfg.decisions_per_trial):
             a_sym, a_phys, s, q, hold = self._choose(
                 learner.weights,
