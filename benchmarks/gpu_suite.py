@@ -117,6 +117,7 @@ from typing import Any  # noqa: E402
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 from wheelleg_mjx.cli import Parser, add_set_flag  # noqa: E402
+from wheelleg_mjx.params import LearnerParams  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 MAX_FILES = 8  # the device returns at most this many files from $OUT
@@ -222,7 +223,7 @@ class Settings:
         argv = ["--seeds", "8", "--num-envs", "256"]
         if self.quick:  # chunks of one trial: 3 decisions
             argv = ["--seeds", "2", "--num-envs", "2", "--trials", "4", "--max-trial-time", "0.9"]
-            argv += ["--chunk-decisions", "3"]
+            argv += ["--eval-trial-time", "0.9", "--chunk-decisions", "3"]
         return argv + [x for s in self.sets for x in ("--set", s)]
 
     @property
@@ -231,7 +232,8 @@ class Settings:
         if self.quick:  # MJX (auto picks the serial trainer on a CPU); chunks of one trial,
             # the program of time_to_policy, throughput and precision
             argv = ["--backend", "mjx", "--num-envs", "2", "--trials", "4"]
-            argv += ["--max-trial-time", "0.9", "--chunk-decisions", "3"]
+            argv += ["--max-trial-time", "0.9", "--eval-trial-time", "0.9"]
+            argv += ["--chunk-decisions", "3"]
         return argv + [x for s in self.sets for x in ("--set", s)]
 
     @property
@@ -289,7 +291,7 @@ class Settings:
         return "".join(f" --set {shlex.quote(s)}" for s in self.sets)
 
 
-def _trial_s(argv: list[str], default: float = 60.0) -> float:
+def _trial_s(argv: list[str], default: float = LearnerParams().max_trial_time) -> float:
     return (
         float(argv[argv.index("--max-trial-time") + 1]) if "--max-trial-time" in argv else default
     )
@@ -803,7 +805,9 @@ def _precision_command(s: Settings) -> str:
 
 def _gpu_ttp(s: Settings) -> float:
     o = s.ttp
-    return estimate_time_to_policy(o.sizes, o.seeds, o.eval_yaws, o.max_trials, o.trial_s or 60.0)
+    return estimate_time_to_policy(
+        o.sizes, o.seeds, o.eval_yaws, o.max_trials, o.trial_s or LearnerParams().max_trial_time
+    )
 
 
 def _training_shape(argv: list[str]) -> tuple[int, int, float, float]:
@@ -1208,7 +1212,10 @@ class Suite:
 
         config = apply_overrides(E.EnvConfig(), self.args.set)
         if trial_s is not None:
-            lp = dataclasses.replace(config.learner, max_trial_time=trial_s)
+            # training and greedy trials alike (the quick programs are shared)
+            lp = dataclasses.replace(
+                config.learner, max_trial_time=trial_s, eval_trial_time=trial_s
+            )
             config = dataclasses.replace(config, learner=lp)
         return config
 

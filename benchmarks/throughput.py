@@ -678,7 +678,9 @@ def main(argv: list[str] | None = None) -> int:
     jax.config.update("jax_default_matmul_precision", args.matmul_precision)
     config = dataclasses.replace(
         base,
-        learner=dataclasses.replace(base.learner, max_trial_time=args.trial_time),
+        learner=dataclasses.replace(  # no greedy trial here; equal, the programs are shared
+            base.learner, max_trial_time=args.trial_time, eval_trial_time=args.trial_time
+        ),
         unroll=args.unroll,
     )
     device = jax.devices()[0].device_kind

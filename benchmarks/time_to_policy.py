@@ -185,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         "--max-trial-time",
         type=float,
         default=None,
-        help="seconds of each trial (default: the package's)",
+        help="seconds of each training and greedy trial (default: the package's, 40 and 60)",
     )
     p.add_argument(
         "--serial-trials",
@@ -221,7 +221,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         env = apply_overrides(E.EnvConfig(), args.set)
         if args.max_trial_time is not None:
-            lp = dataclasses.replace(env.learner, max_trial_time=args.max_trial_time)
+            # the greedy evaluations' trials too (learner.eval_trial_time otherwise)
+            lp = dataclasses.replace(
+                env.learner,
+                max_trial_time=args.max_trial_time,
+                eval_trial_time=args.max_trial_time,
+            )
             env = dataclasses.replace(env, learner=lp)
             R.TrainConfig(env=env)  # checks the trial time
     except ValueError as e:

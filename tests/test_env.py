@@ -130,3 +130,27 @@ def test_trial_outcome_against_the_c_scene(env, yaw, where):
         assert on[:2] == [True, True] and not any(on[2:]), on
     # Once ended, a trial's outcome stays.
     assert int(E.trial_outcome(env, state._replace(outcome=jnp.int32(E.TIMEOUT)))) == E.TIMEOUT
+    if where == "home":
+        # The clock: training trials time out at max_trial_time, greedy ones at their own limit.
+        lp = env.config.learner
+        late = state._replace(time=jnp.float32(lp.max_trial_time))
+        assert int(E.trial_outcome(env, late)) == E.TIMEOUT
+        limit = jnp.float32(lp.eval_trial_time)
+        assert int(E.trial_outcome(env, late, limit)) == E.RUNNING
+        assert int(E.trial_outcome(env, late._replace(time=limit), limit)) == E.TIMEOUT
+
+
+def test_greedy_trials_have_their_own_time_limit():
+    """The MJX chunk's greedy mode (ONCE) and every C-MuJoCo evaluation run eval_trial_time."""
+    from wheelleg_mjx import evaluate as ev
+    from wheelleg_mjx import rollout
+
+    lp = E.EnvConfig().learner
+    assert lp.eval_trial_time > lp.max_trial_time  # 60 s against the training trials' 40 s
+    limits = [float(rollout.trial_time_limit(lp, jnp.int32(m))) for m in range(3)]
+    assert limits[rollout.ONCE] == lp.eval_trial_time
+    assert limits[rollout.FLOW] == limits[rollout.ROUNDS] == lp.max_trial_time
+    config = ev.evaluation_config(E.EnvConfig())
+    assert config.learner.max_trial_time == lp.eval_trial_time
+    assert ev.evaluation_config(E.EnvConfig(), 7.5).learner.max_trial_time == 7.5
+    assert config.eval_decisions_per_trial == round(lp.eval_trial_time / lp.decision_period)

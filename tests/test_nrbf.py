@@ -670,3 +670,65 @@ def test_invalid_transitions_add_no_trace() -> None:
     np.testing.assert_allclose(out[0], 0.35)  # γλ = 0.35, nothing added
     np.testing.assert_allclose(out[1][:, 4], [0.55, 1.15, 0.35])
     np.testing.assert_allclose(np.delete(out[1], 4, axis=1), 0.35)
+
+
+@pytest.mark.parametrize("rule", ["mean", "sequential"])
+def test_traces_of_several_robots(grid: nrbf.Grid, rule: str) -> None:
+    """B = 3 robots with traces of their own: the sequential rule is each robot's Q(λ) step
+    against the weights the one before left; the mean rule divides each unit's summed traced
+    TD errors by the robots' load of it, as eq. (9)'s mean rule does."""
+    rng = np.random.default_rng(21)
+    b = 3
+    fx = rng.uniform(-30, 30, (2, b, 4)).astype(np.float32)
+    beta = rng.uniform(0, 0.4, (2, b)).astype(np.float32)
+    a = rng.integers(0, 7, b).astype(np.int32)
+    r = rng.uniform(0, 0.1, b).astype(np.float32)
+    valid = np.array([True, False, True])
+    lp = dataclasses.replace(P, trace_lambda=0.9, batch_update=rule)
+    opt = nrbf.make_optimizer(lp)
+    w0 = rng.normal(0, 0.1, (375, 7))
+    e0 = np.abs(rng.normal(0, 0.3, (b, 375, 7)))
+    s = np.asarray(symmetry.symmetric_state(fx, beta, P.nu), np.float32)
+    w = jnp.asarray(w0, jnp.float32)
+    got = nrbf.q_learning_step(
+        lp,
+        grid,
+        opt,
+        nrbf.LearnerState(w, opt.init(w), jnp.int32(0), jnp.asarray(e0, jnp.float32)),
+        nrbf.Transition(
+            s=jnp.asarray(s[0]),
+            q=nrbf.q_values(w, jnp.asarray(s[0]), grid),
+            a_sym=jnp.asarray(a),
+            reward=jnp.asarray(r),
+            fx_next=jnp.asarray(fx[1]),
+            beta_next=jnp.asarray(beta[1]),
+            terminal=jnp.zeros(b, bool),
+            valid=jnp.asarray(valid),
+            end_value=jnp.float32(0.0),
+        ),
+    )
+    phi = np.asarray(nrbf.features(jnp.asarray(s[0]), grid), np.float64)
+    phi_n = np.asarray(nrbf.features(jnp.asarray(s[1]), grid), np.float64)
+    e = e0 * P.gamma * 0.9
+    for k in range(b):
+        if valid[k]:
+            e[k][:, a[k]] += phi[k]
+    np.testing.assert_allclose(np.asarray(got.traces), e, rtol=1e-5, atol=1e-6)
+    wn = w0.copy()
+    if rule == "sequential":
+        for k in np.flatnonzero(valid):
+            delta = r[k] + P.gamma * (phi_n[k] @ wn).max() - phi[k] @ wn[:, a[k]]
+            wn = wn + 0.5 * delta * e[k] / np.maximum(1.0, _load(phi[k : k + 1], a[k : k + 1]))
+    else:
+        deltas = [r[k] + P.gamma * (phi_n[k] @ w0).max() - phi[k] @ w0[:, a[k]] for k in range(b)]
+        drive = sum(deltas[k] * e[k] for k in np.flatnonzero(valid))
+        wn = w0 + 0.5 * drive / np.maximum(1.0, _load(phi[valid], a[valid]))
+    np.testing.assert_allclose(np.asarray(got.weights), wn, rtol=1e-4, atol=1e-5)
+
+
+def _load(phi: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """[N, 7] Σ_b φ_b·[a = a_b]."""
+    out = np.zeros((phi.shape[1], 7))
+    for p_b, a_b in zip(phi, actions, strict=True):
+        out[:, a_b] += p_b
+    return out

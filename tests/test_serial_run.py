@@ -25,7 +25,7 @@ from wheelleg_mjx import train as T
 from wheelleg_mjx.policy import load_policy
 from wheelleg_mjx.rollout import ChunkMetrics, TrainState
 
-LEARNER = dataclasses.replace(E.EnvConfig().learner, max_trial_time=0.9)
+LEARNER = dataclasses.replace(E.EnvConfig().learner, max_trial_time=0.9, eval_trial_time=0.9)
 ENV = dataclasses.replace(E.EnvConfig(), learner=LEARNER)
 CONFIG = S.serial_config(ENV, trials=4, seed=3, checkpoint_every=2)
 EVAL_TIME = 0.3  # s: one greedy decision

@@ -31,7 +31,9 @@ def _config():
     from wheelleg_mjx import env as E
     from wheelleg_mjx import rollout
 
-    learner = dataclasses.replace(E.EnvConfig().learner, max_trial_time=TRIAL_TIME)
+    learner = dataclasses.replace(
+        E.EnvConfig().learner, max_trial_time=TRIAL_TIME, eval_trial_time=TRIAL_TIME
+    )
     env = dataclasses.replace(E.EnvConfig(), learner=learner)
     return rollout.TrainConfig(
         env=env, num_envs=NUM_ENVS, trials=NUM_ENVS, seed=SEED, chunk_decisions=CHUNK

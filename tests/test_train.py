@@ -28,7 +28,7 @@ from wheelleg_mjx.serial import SerialTrainer
 
 # Three 300 ms decisions per trial, two robots: the smallest run that exercises learning.
 # A chunk of three decisions, one trial's: each chunk completes both robots' trials.
-LEARNER = dataclasses.replace(E.EnvConfig().learner, max_trial_time=0.9)
+LEARNER = dataclasses.replace(E.EnvConfig().learner, max_trial_time=0.9, eval_trial_time=0.9)
 ENV = dataclasses.replace(E.EnvConfig(), learner=LEARNER)
 CONFIG = T.TrainConfig(env=ENV, num_envs=2, trials=4, seed=3, chunk_decisions=3)
 ONCE, FLOW, ROUNDS = (jnp.int32(m) for m in (rollout.ONCE, rollout.FLOW, rollout.ROUNDS))
@@ -330,7 +330,7 @@ def test_cli_runs_end_to_end(tmp_path):
     # CONFIG's program (2 robots, 0.9 s trials): compiled once for the module, by full_run.
     r = run_cli(
         *("--backend", "mjx", "--num-envs", "2", "--trials", "3", "--max-trial-time", "0.9"),
-        *("--chunk-decisions", "3"),
+        *("--eval-trial-time", "0.9", "--chunk-decisions", "3"),
         *("--out", str(out)),
     )
     assert r.returncode == 0, r.stderr[-2000:]
@@ -403,8 +403,15 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
     np.testing.assert_allclose(m.geom_solref, [[0.02, 1.0]] * m.ngeom)
     again = T.TrainConfig.from_json(json.loads(json.dumps(config.to_json())))
     assert again == config
+    # The greedy evaluations' trials: --eval-trial-time, for both trainers.
+    lp = T.config_from_args(T.parser().parse_args(["--eval-trial-time", "7.5"])).env.learner
+    assert lp.eval_trial_time == 7.5 and lp.max_trial_time == E.EnvConfig().learner.max_trial_time
     # Fields with a flag of their own are refused, so that a run has one source for each.
-    for text, flag in (("learner.temperature=0.1", "--temperature"), ("track.yaw=5", "--yaw-max")):
+    for text, flag in (
+        ("learner.temperature=0.1", "--temperature"),
+        ("track.yaw=5", "--yaw-max"),
+        ("learner.eval_trial_time=5", "--eval-trial-time"),
+    ):
         with pytest.raises(T.UsageError, match=flag):
             T.config_from_args(T.parser().parse_args(["--set", text]))
     # Values outside eq. (5)'s ranges, or a decision period of no whole number of 1 ms steps.
@@ -418,7 +425,6 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
         ("robot.contact_dampratio=-1", "contact_dampratio positive"),
         ("learner.batch_update=median", "batch_update must be one of mean, sum, sequential"),
         ("learner.trace_lambda=1.5", r"trace_lambda must lie in \[0, 1\]"),
-        ("learner.trace_lambda=0.9", "serial trainer only"),  # the MJX trainer has no traces
     ):
         with pytest.raises(T.UsageError, match=problem):
             T.config_from_args(T.parser().parse_args(["--set", text]))

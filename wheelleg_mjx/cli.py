@@ -53,6 +53,8 @@ def learner_flags_error(args: argparse.Namespace) -> str | None:
 SET_BY_FLAG = {
     "learner.temperature": "--temperature",
     "learner.max_trial_time": "--max-trial-time",
+    "learner.eval_trial_time": "--eval-trial-time (train, reproduce) or --max-trial-time "
+    "(evaluate, fig6, render)",
     "track.yaw": "--yaw-max (each trial draws its own step yaw)",
 }
 SET_SECTIONS = ("robot", "control", "learner", "track")

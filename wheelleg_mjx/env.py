@@ -85,6 +85,11 @@ class EnvConfig:
             )
         if not lp.max_trial_time >= lp.decision_period:
             raise ValueError("max trial time must be at least one decision period")
+        if not lp.eval_trial_time >= lp.decision_period:
+            raise ValueError(
+                "learner.eval_trial_time must be at least one decision period, "
+                f"got {lp.eval_trial_time}"
+            )
         # The ranges eq. (5) states, and a decision period of whole physics steps.
         if not 0 <= lp.gamma < 1:
             raise ValueError(f"learner.gamma must lie in [0, 1), got {lp.gamma}")
@@ -113,6 +118,12 @@ class EnvConfig:
     @property
     def decisions_per_trial(self) -> int:
         return int(math.ceil(self.learner.max_trial_time / self.learner.decision_period - 1e-9))
+
+    @property
+    def eval_decisions_per_trial(self) -> int:
+        """Decisions of a greedy evaluation's trial (``learner.eval_trial_time``)."""
+        lp = self.learner
+        return int(math.ceil(lp.eval_trial_time / lp.decision_period - 1e-9))
 
     @property
     def physics_steps_per_trial(self) -> int:
@@ -300,9 +311,13 @@ def touching_obstacle(env: Env, data: mjx.Data) -> jax.Array:
     return jnp.any(obstacle & (c.dist < OBSTACLE_CONTACT_DISTANCE))
 
 
-def trial_outcome(env: Env, state: EnvState) -> jax.Array:
-    """[] int32: how the trial stands at the end of a decision (IV-C, plus tip-over and blow-up)."""
+def trial_outcome(env: Env, state: EnvState, time_limit: jax.Array | None = None) -> jax.Array:
+    """[] int32: how the trial stands at the end of a decision (IV-C, plus tip-over and blow-up).
+
+    The trial times out at ``time_limit`` seconds (may be traced), by default the training
+    trials' ``learner.max_trial_time``."""
     d, lp = state.data, env.config.learner
+    limit = lp.max_trial_time if time_limit is None else time_limit
     finite = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
     absurd = (jnp.max(jnp.abs(d.qvel)) > lp.blowup_speed) | (
         jnp.max(jnp.abs(d.qpos[:3])) > lp.blowup_distance
@@ -310,7 +325,7 @@ def trial_outcome(env: Env, state: EnvState) -> jax.Array:
     s = ctl.sense(env.ix, d.qpos, d.qvel, d.act)
     tipped = (jnp.abs(s.roll) > lp.tip_limit) | (jnp.abs(s.pitch) > lp.tip_limit)
     wheels = d.xpos[np.array(env.ix.wheel_body)]
-    outcome = jnp.where(state.time >= lp.max_trial_time - 1e-6, TIMEOUT, RUNNING)
+    outcome = jnp.where(state.time >= limit - 1e-6, TIMEOUT, RUNNING)
     outcome = jnp.where(jnp.abs(d.qpos[1]) > lp.lateral_limit, LATERAL, outcome)
     outcome = jnp.where(_wheels_on_step(env, state.yaw, wheels), SUCCESS, outcome)
     outcome = jnp.where(tipped, TIPPED, outcome)
@@ -381,11 +396,16 @@ def end_value(lp: LearnerParams, outcome: jax.Array) -> jax.Array:
 
 
 def decide(
-    env: Env, state: EnvState, action: jax.Array, record: bool = False
+    env: Env,
+    state: EnvState,
+    action: jax.Array,
+    record: bool = False,
+    time_limit: jax.Array | None = None,
 ) -> tuple[EnvState, Decision] | tuple[EnvState, Decision, jax.Array]:
     """Hold ``action`` (physical id) for one decision period of 1 ms physics steps (IV-A).
 
     With ``record`` (static) it also returns the actuator commands of every step ``[n, nu]``.
+    ``time_limit``: as :func:`trial_outcome`'s.
     """
     cfg = env.config
     mx = step_model(env, state.yaw)
@@ -402,19 +422,19 @@ def decide(
         length=cfg.physics_steps_per_decision,
         unroll=cfg.unroll,
     )
-    state, out = end_decision(env, state, data, carry)
+    state, out = end_decision(env, state, data, carry, time_limit)
     return (state, out, ctrls) if record else (state, out)
 
 
 def end_decision(
-    env: Env, state: EnvState, data: Any, carry: StepCarry
+    env: Env, state: EnvState, data: Any, carry: StepCarry, time_limit: jax.Array | None = None
 ) -> tuple[EnvState, Decision]:
     """A decision's bookkeeping once its physics has run: the trial's clock, the learning flag
     (IV-C), the outcome and the transition it makes for eq. (5).
 
     ``state`` is the trial before the decision; ``data`` (``mjx.Data`` or :class:`Kinematics`)
     and ``carry`` after its physics steps, by MJX (:func:`decide`) or by C MuJoCo
-    (:mod:`wheelleg_mjx.serial`).
+    (:mod:`wheelleg_mjx.serial`). ``time_limit``: as :func:`trial_outcome`'s.
     """
     cfg = env.config
     speed = data.qvel[0]  # forward velocity of the chassis (world x)
@@ -425,7 +445,7 @@ def end_decision(
         time=state.time + cfg.learner.decision_period,
         learning=state.learning | (speed >= cfg.learner.start_speed),
     )
-    outcome = trial_outcome(env, state)
+    outcome = trial_outcome(env, state, time_limit)
     running = before.outcome == RUNNING
     ended = running & (outcome != RUNNING)
     terminal = ended & ends_returns(cfg.learner, outcome)

@@ -695,7 +695,7 @@ def _parser() -> argparse.ArgumentParser:
         "--max-trial-time",
         type=float,
         default=None,
-        help="seconds before a trial ends as a time-out (default: the learner's, 60 s)",
+        help="seconds before a trial ends as a time-out (default: learner.eval_trial_time, 60 s)",
     )
     p.add_argument("--json", action="store_true", help="one JSON object per case, no table")
     p.add_argument(
@@ -709,6 +709,14 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def evaluation_config(config: E.EnvConfig, seconds: float | None = None) -> E.EnvConfig:
+    """``config`` with the trials of a greedy evaluation: ``seconds`` long, by default its
+    ``learner.eval_trial_time`` (60 s) rather than the training trials' ``max_trial_time``."""
+    lp = config.learner
+    lp = dataclasses.replace(lp, max_trial_time=lp.eval_trial_time if seconds is None else seconds)
+    return dataclasses.replace(config, learner=lp)
+
+
 def config_with_flags(config: E.EnvConfig, args: argparse.Namespace) -> E.EnvConfig:
     """``config`` with ``--set`` and ``--max-trial-time`` applied; UsageError on a bad value."""
     try:
@@ -716,8 +724,7 @@ def config_with_flags(config: E.EnvConfig, args: argparse.Namespace) -> E.EnvCon
         if args.max_trial_time is not None:
             if (problem := max_trial_time_error(args.max_trial_time)) is not None:
                 raise UsageError(problem)
-            lp = dataclasses.replace(config.learner, max_trial_time=args.max_trial_time)
-            config = dataclasses.replace(config, learner=lp)
+        config = evaluation_config(config, args.max_trial_time)
     except ValueError as e:
         raise UsageError(str(e)) from None
     return config

@@ -164,10 +164,7 @@ def tasks(found: Sequence[Source], max_trial_time: float | None = None) -> list[
     """Every checkpoint of every source, and its starting weights (0 trials)."""
     out, loaded = [], {}
     for k, source in enumerate(found):
-        config = ev.run_config(source.config_folder)
-        if max_trial_time is not None:
-            lp = dataclasses.replace(config.learner, max_trial_time=max_trial_time)
-            config = dataclasses.replace(config, learner=lp)
+        config = ev.evaluation_config(ev.run_config(source.config_folder), max_trial_time)
         out.append(Task(k, 0, ev.initial_policy(config), config))
         for step in ev.checkpoint_steps(source.checkpoints):
             if step == 0:  # the starting weights (a serial run's checkpoint 0), just added
@@ -447,7 +444,7 @@ def _parser() -> argparse.ArgumentParser:
         "--max-trial-time",
         type=float,
         default=None,
-        help="seconds per evaluation trial (default: the run's, 60 s)",
+        help="seconds per evaluation trial (default: the run's learner.eval_trial_time, 60 s)",
     )
     p.add_argument(
         "--jobs",

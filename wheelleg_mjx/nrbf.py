@@ -350,7 +350,7 @@ def q_learning_step(
     exactly. ``trials_done`` is returned as it came: the caller counts the trials.
     """
     s_next = symmetry.symmetric_state(t.fx_next, t.beta_next, p.nu, xp=jnp)
-    if p.batch_update == "sequential" and learner.traces is None:
+    if p.batch_update == "sequential":
         return sequential_q_learning(p, grid, optimizer, learner, t, s_next)
     w = learner.weights
     q_next = q_values(w, s_next, grid)
@@ -396,18 +396,24 @@ def sequential_q_learning(
     """
     phi, phi_next = features(t.s, grid), features(s_next, grid)  # [B, N]; independent of w
     trials_done = learner.trials_done
+    traces = learner.traces  # Q(λ) (an option): each robot's, this transition included
+    if traces is not None:
+        traces = accumulate_traces(p, traces, phi, t.a_sym, t.valid)
 
     def one(carry, x):
         w, st = carry
-        phi_b, phi_next_b, a, r, end, ok, v_end = x
+        phi_b, phi_next_b, a, r, end, ok, v_end, e_b = x
         q_sa = jnp.where(ok, phi_b, 0.0) @ w[:, a]
         q_next = jnp.where(ok, phi_next_b, 0.0) @ w  # [7]
         delta = td_error(r[None], q_sa[None], q_next[None], p.gamma, end[None], v_end)  # eq. (5)
-        inc = batched_increment(phi_b[None], a[None], delta, ok[None])  # eq. (9), B = 1
+        if e_b is None:
+            inc = batched_increment(phi_b[None], a[None], delta, ok[None])  # eq. (9), B = 1
+        else:
+            inc = traced_increment(phi_b[None], a[None], delta, ok[None], e_b[None])
         return apply_td_update(optimizer, st, w, inc, trials_done, p), None
 
     end_value = jnp.broadcast_to(jnp.asarray(t.end_value, t.reward.dtype), t.reward.shape)
-    xs = (phi, phi_next, t.a_sym, t.reward, t.terminal, t.valid, end_value)
+    xs = (phi, phi_next, t.a_sym, t.reward, t.terminal, t.valid, end_value, traces)
     init = (learner.weights, learner.opt_state)
     (weights, opt_state), _ = jax.lax.scan(one, init, xs)
-    return learner._replace(weights=weights, opt_state=opt_state)
+    return learner._replace(weights=weights, opt_state=opt_state, traces=traces)

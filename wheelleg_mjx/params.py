@@ -396,7 +396,24 @@ class LearnerParams:
         0.5, "m", "paper", "trial ends when the CoM deviates this sideways"
     )
     tip_limit: float = param(0.8, "rad", "assumed, 46°", "trial fails past this roll or pitch")
-    max_trial_time: float = param(60.0, "s", "assumed", "trial ends after this")
+    max_trial_time: float = param(
+        40.0,
+        "s",
+        "calibrated (C6, docs/calibration.md; the paper gives no maximum time). A success "
+        "takes 20-35 s. Measured 2026-12-18 with the serial learner (C MuJoCo, 500 trials, "
+        "seeds 0-7 paired, greedy trials of 60 s): with 60 s training trials the greedy "
+        "policies crossed 82 of the paper's 112 cases and 131 of 224 track yaws × sides (seeds "
+        "1-7), against 93 and 158 with 40 s, although training succeeded more often (1,150 "
+        "against 852 trials): longer trials spend the learning on long stalls",
+        "a training trial ends after this (a time-out)",
+    )
+    eval_trial_time: float = param(
+        60.0,
+        "s",
+        "assumed: the paper's Fig. 6 gives each obstacle 'a finite amount of time'; 1.5 times "
+        "the training trial, so that a greedy policy is not cut off where training would be",
+        "a greedy evaluation's trial ends after this",
+    )
     success_is_terminal: bool = param(
         False,
         "-",
@@ -471,8 +488,8 @@ class LearnerParams:
         "the state-action pairs of the trial's earlier decisions, each through its trace, "
         "decayed by γλ per decision and never cut at an exploratory action. A crossing that "
         "needs one action held for 3-6 decisions, whose first effect is small, is then "
-        "credited to the decisions that started it, not only one decision back. The serial "
-        "trainer only",
+        "credited to the decisions that started it, not only one decision back. In the MJX "
+        "trainer each robot keeps its own traces, reset when its next trial starts",
         "λ of the eligibility traces, 0: eq. (9) as the paper writes it",
     )
     blowup_speed: float = param(

@@ -220,7 +220,7 @@ def _parser() -> Parser:
         "--max-trial-time",
         type=float,
         default=None,
-        help="seconds before the trial ends as a time-out (default: the learner's, 60 s)",
+        help="seconds before the trial ends as a time-out (default: learner.eval_trial_time, 60 s)",
     )
     add_set_flag(p)
     return p

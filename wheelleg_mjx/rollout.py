@@ -11,8 +11,10 @@ How a robot's next trial starts is the *mode*, a traced argument of the one prog
   every phase of a trial, as in Brax's or PureJaxRL's auto-reset.
 - ``ROUNDS`` (training, the other schedule): ended robots wait, parked at home and masked,
   until every robot's trial has ended; then all start their next trial together.
-- ``ONCE`` (the greedy evaluation): each robot runs the one trial it was given and then stays
-  parked; decisions after the last robot has ended are skipped.
+- ``ONCE`` (the greedy evaluation): each robot runs the one trial it was given, of
+  ``learner.eval_trial_time`` rather than the training trials' ``max_trial_time``
+  (:func:`trial_time_limit`), and then stays parked; decisions after the last robot has ended
+  are skipped.
 
 Each decision updates the shared weights from the transitions of the robots that ran in it,
 with α = α(trials completed before the decision), and counts the trials that ended in it. The
@@ -53,6 +55,7 @@ from jax.sharding import PartitionSpec as P
 
 from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf
+from wheelleg_mjx.params import LearnerParams
 
 SCHEDULES = ("flow", "rounds")  # TrainConfig.schedule
 BACKENDS = ("mjx", "serial")  # TrainConfig.backend
@@ -98,11 +101,6 @@ class TrainConfig:
             raise ValueError(f"temperature must be >= 0 (0: greedy), got {lp.temperature!r}")
         if not (math.isfinite(lp.max_trial_time) and lp.max_trial_time > 0):
             raise ValueError(f"max trial time must be positive, got {lp.max_trial_time!r}")
-        if self.backend == "mjx" and lp.trace_lambda > 0:
-            raise ValueError(
-                "learner.trace_lambda > 0 (eligibility traces) runs in the serial trainer "
-                "only: use --backend serial"
-            )
 
     @property
     def mode(self) -> int:
@@ -165,6 +163,9 @@ class Robots(NamedTuple):
     best_x: jax.Array  # [B] furthest x reached in the current trial (m)
     prev_a: jax.Array  # [B] int32 physical action of the previous decision (−1: none)
     hold: jax.Array  # [B] int32 decisions the current exploratory draw is still held
+    # [B, 375, 7] each robot's eligibility traces in its trial (learner.trace_lambda > 0, an
+    # option beyond the paper), None for the paper's eq. (9): a checkpoint then holds none.
+    traces: jax.Array | None = None
 
 
 class ChunkMetrics(NamedTuple):
@@ -269,7 +270,14 @@ def waiting_robots(trainer: Trainer, yaws: Any = None) -> Robots:
         best_x=jnp.zeros(b, jnp.float32),
         prev_a=jnp.full(b, -1, jnp.int32),
         hold=jnp.zeros(b, jnp.int32),
+        traces=initial_traces(trainer.env.config.learner, b, trainer.grid.centres.shape[0]),
     )
+
+
+def initial_traces(lp: LearnerParams, b: int, n_units: int) -> jax.Array | None:
+    """``[b, n_units, 7]`` zero eligibility traces with ``trace_lambda`` > 0 (Q(λ), an
+    option), else None."""
+    return jnp.zeros((b, n_units, nrbf.N_ACTIONS), jnp.float32) if lp.trace_lambda > 0 else None
 
 
 def count_actions(mask: jax.Array, actions: jax.Array) -> jax.Array:
@@ -326,6 +334,18 @@ def device_mesh(shape: tuple[int, int]) -> Mesh:
     runs, robots = shape
     devices = np.asarray(jax.local_devices()[: runs * robots]).reshape(runs, robots)
     return Mesh(devices, (RUNS, ROBOTS))
+
+
+def trial_time_limit(lp: LearnerParams, mode: jax.Array) -> jax.Array:
+    """[] seconds after which a trial of chunk ``mode`` (traced) times out: the greedy
+    evaluation's ``eval_trial_time`` in :data:`ONCE`, the training trials' ``max_trial_time``
+    otherwise."""
+    return jnp.where(mode == ONCE, lp.eval_trial_time, lp.max_trial_time).astype(jnp.float32)
+
+
+def decide(env: E.Env, state: E.EnvState, action: jax.Array, time_limit: jax.Array) -> Any:
+    """:func:`wheelleg_mjx.env.decide` of one robot with a traced ``time_limit``."""
+    return E.decide(env, state, action, time_limit=time_limit)
 
 
 def per_robot(fn: Callable[..., Any], env: E.Env, mesh: Mesh | None, *xs: Any) -> Any:
@@ -397,6 +417,7 @@ def _trainer_for(
         best_x = jnp.where(start, 0.0, r.best_x)
         prev_a = jnp.where(start, -1, r.prev_a)
         hold = jnp.where(start, 0, r.hold)
+        traces = None if r.traces is None else select(start, jnp.zeros_like(r.traces), r.traces)
 
         beta = states.data.qpos[:, pivot_q]
         temperature = nrbf.trial_temperature(lp, temperature, c.learner.trials_done)
@@ -408,13 +429,15 @@ def _trainer_for(
         )
         active = states.outcome == E.RUNNING
         free = ~per_robot(E.touching_obstacle, env, mesh, states.data)
-        new_states, dec = per_robot(E.decide, env, mesh, states, a_phys)
+        limit = jnp.full((b,), trial_time_limit(lp, mode), jnp.float32)
+        new_states, dec = per_robot(decide, env, mesh, states, a_phys, limit)
         valid = dec.valid
         t = nrbf.Transition(
             s, q, a_sym, dec.reward, dec.fx, dec.beta, dec.terminal, valid, dec.end_value
         )
         # α of this update: α(trials completed before this decision), eq. (5).
-        updated = nrbf.q_learning_step(lp, grid, optimizer, c.learner, t)
+        updated = nrbf.q_learning_step(lp, grid, optimizer, c.learner._replace(traces=traces), t)
+        traces, updated = updated.traces, updated._replace(traces=None)
         learner = jax.tree.map(lambda u, o: jnp.where(learn, u, o), updated, c.learner)
         ended = active & (new_states.outcome != E.RUNNING)
         learner = learner._replace(
@@ -440,7 +463,7 @@ def _trainer_for(
         waiting = new_states.outcome != E.RUNNING
         new_states = select(waiting, home._replace(outcome=new_states.outcome), new_states)
         prev_a = jnp.where(waiting, -1, a_phys)
-        robots = Robots(new_states, best_x, prev_a, hold)
+        robots = Robots(new_states, best_x, prev_a, hold, traces)
         return ChunkCarry(learner, robots, m, c.k + 1)
 
     def run_chunk(ts: TrainState, robots: Robots, temperature, learn, mode):
@@ -631,7 +654,7 @@ def greedy_evaluation(trainer: Trainer, ts: TrainState, runs: int | None = None)
         robots, greedy = stack([robots] * runs), jnp.zeros(runs, jnp.float32)
     total = None
     for _ in range(
-        math.ceil(trainer.env.config.decisions_per_trial / trainer.config.chunk_decisions)
+        math.ceil(trainer.env.config.eval_decisions_per_trial / trainer.config.chunk_decisions)
     ):
         _, robots, m, _ = compiled(ts, robots, greedy, False, jnp.int32(ONCE))
         total = m if total is None else add_metrics(total, m)

@@ -456,7 +456,7 @@ class SerialTrainer:
 CHECKPOINT_EVERY = 50  # trials between checkpoints (all kept: Fig. 6 reads every one)
 TRIALS_FILE = "trials.jsonl"
 GREEDY_PAPER_FILE = "greedy-paper.jsonl"  # the final greedy policy on the paper's 14 cases
-EVAL_TRIAL_TIME = LearnerParams().max_trial_time  # s: the greedy evaluations' trials (60 s)
+EVAL_TRIAL_TIME = LearnerParams().eval_trial_time  # s: the greedy evaluations' trials (60 s)
 
 
 def serial_config(

@@ -165,8 +165,8 @@ def parser(default_backend: str = "auto") -> argparse.ArgumentParser:
         type=float,
         default=EVAL_TRIAL_TIME,
         metavar="SECONDS",
-        help="serial: seconds of each greedy evaluation trial on the paper's cases "
-        f"(default {EVAL_TRIAL_TIME:g})",
+        help="seconds of each greedy evaluation trial, learner.eval_trial_time (default "
+        f"{EVAL_TRIAL_TIME:g}; training trials: --max-trial-time)",
     )
     add_set_flag(p)
     return p
@@ -193,6 +193,8 @@ def config_from_args(args: argparse.Namespace, backend: str = "mjx") -> TrainCon
         raise UsageError(problem)
     try:
         env = dataclasses.replace(env_config_from_flags(d.env, args), yaw_max=args.yaw_max)
+        lp = dataclasses.replace(env.learner, eval_trial_time=args.eval_trial_time)
+        env = dataclasses.replace(env, learner=lp)
         if backend == "serial":
             from wheelleg_mjx.serial import CHECKPOINT_EVERY, serial_config
 
