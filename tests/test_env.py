@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -69,6 +71,34 @@ def test_step_model_poses_the_step_as_the_c_scene_does(env, yaw):
     np.testing.assert_allclose(
         np.asarray(mx.geom_quat[g]), m.geom_quat[g], atol=2e-6, err_msg="quat"
     )
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_a_moved_step_is_where_its_yaw_puts_it_in_every_engine(env, reset, mirror):
+    """The serial trainer moves the step of one compiled C model from trial to trial, the MJX
+    trainer writes it into its model: both must collide with the step a model compiled at that
+    yaw has. C MuJoCo keeps a static geom's pose with the model's constants, so the move has to
+    recompute them (a step left at its compiled yaw is what this guards against)."""
+    from wheelleg_mjx.serial import SerialTrainer
+
+    spec = dataclasses.replace(env.config.track, mirror=mirror)
+    config = dataclasses.replace(env.config, track=spec)
+    yaw, g = 15.0, env.step_geom
+    compiled = load_scene("training", yaw=yaw, mirror=mirror)
+    want = mujoco.MjData(compiled)
+    mujoco.mj_forward(compiled, want)
+    trainer = SerialTrainer(config)
+    trainer._set_yaw(0.0)
+    trainer._set_yaw(yaw)
+    trainer.robot.reset()
+    got = trainer.robot.d
+    np.testing.assert_allclose(got.geom_xmat[g], want.geom_xmat[g], atol=1e-6)
+    np.testing.assert_allclose(got.geom_xpos[g], want.geom_xpos[g], atol=1e-5)
+    if not mirror:  # MJX, through the environment's reset (the module's compiled program)
+        data = reset(jnp.float32(yaw)).data
+        xmat = np.asarray(data.geom_xmat[g]).ravel()
+        np.testing.assert_allclose(xmat, want.geom_xmat[g], atol=1e-5)
+        np.testing.assert_allclose(np.asarray(data.geom_xpos[g]), want.geom_xpos[g], atol=1e-4)
 
 
 def _inside_step(m: mujoco.MjModel, d: mujoco.MjData, point: np.ndarray) -> bool:

@@ -21,7 +21,7 @@ import numpy as np
 
 from wheelleg_mjx import configure_jax, symmetry
 from wheelleg_mjx.env import EnvConfig, make_env
-from wheelleg_mjx.model.scenes import training_step_pose
+from wheelleg_mjx.model.scenes import pose_c_training_step
 from wheelleg_mjx.serial import SerialRobot
 
 
@@ -33,10 +33,10 @@ def sample_states(trials: int, seconds: float, seed: int) -> tuple[np.ndarray, n
     forces, betas = [], []
     decisions = int(seconds / env.config.learner.decision_period)
     for _ in range(trials):
-        pos, quat = training_step_pose(
-            env.config.track, rng.uniform(0, env.config.yaw_max), env.config.robot
+        yaw = rng.uniform(0, env.config.yaw_max)
+        pose_c_training_step(
+            robot.m, robot.d, env.step_geom, env.config.track, yaw, env.config.robot
         )
-        robot.m.geom_pos[env.step_geom], robot.m.geom_quat[env.step_geom] = pos, quat
         robot.reset()
         for k in range(decisions):
             info = robot.decide(0 if k < 3 else int(rng.integers(symmetry.N_ACTIONS)))

@@ -329,10 +329,8 @@ class SerialTrainer:
         self.trials_done = int(ts.trials_done)
 
     def _set_yaw(self, yaw: float) -> None:
-        m = self.robot.m
-        pos, quat = scenes.training_step_pose(self.env.config.track, yaw, self.env.config.robot)
-        m.geom_pos[self.env.step_geom] = pos
-        m.geom_quat[self.env.step_geom] = quat
+        cfg, r = self.env.config, self.robot
+        scenes.pose_c_training_step(r.m, r.d, self.env.step_geom, cfg.track, yaw, cfg.robot)
 
     def trial(
         self, temperature: float, yaw: float | None = None, learn: bool = True

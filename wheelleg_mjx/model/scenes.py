@@ -230,6 +230,27 @@ def training_step_pose(spec: TrainingSpec, yaw_deg: Any, p: RobotParams, xp=np) 
     return step_pose(yaw, spec.height, spec.step_distance, spec.step_depth, p, xp=xp)
 
 
+def pose_c_training_step(
+    m: mujoco.MjModel,
+    d: mujoco.MjData,
+    gid: int,
+    spec: TrainingSpec,
+    yaw_deg: float,
+    p: RobotParams,
+) -> None:
+    """Turn the training step (geom ``gid``) of the C model ``m`` to ``yaw_deg``, in place.
+
+    The one place that moves the step of a compiled C model (the serial trainer draws a yaw per
+    trial). The step is fixed to the world body, and MuJoCo computes the pose of such a static
+    geom, and the world body's bounding volumes, with the model's constants (``mj_setConst``),
+    not at every ``mj_forward``: writing ``geom_pos`` and ``geom_quat`` alone leaves the
+    physics with the step of the compiled yaw. ``d`` is then reset by the caller, as after any
+    change of the model.
+    """
+    m.geom_pos[gid], m.geom_quat[gid] = training_step_pose(spec, yaw_deg, p)
+    mujoco.mj_setConst(m, d)
+
+
 def step_face_distance(
     wheel_pos: Any, signed_yaw_deg: Any, distance: float, p: RobotParams, xp=np
 ) -> Any:
