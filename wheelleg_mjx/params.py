@@ -489,7 +489,10 @@ class LearnerParams:
         "decayed by γλ per decision and never cut at an exploratory action. A crossing that "
         "needs one action held for 3-6 decisions, whose first effect is small, is then "
         "credited to the decisions that started it, not only one decision back. In the MJX "
-        "trainer each robot keeps its own traces, reset when its next trial starts",
+        "trainer each robot keeps its own traces, reset when its next trial starts. Measured "
+        "2026-12-18 with the serial learner (C MuJoCo, seeds 0-3 paired, 500 trials of 40 s): "
+        "at 0.9, 183 against 246 training successes and greedy policies crossing 35 against "
+        "42 of the paper's 56 cases (docs/calibration.md, 'The corrected trainer')",
         "λ of the eligibility traces, 0: eq. (9) as the paper writes it",
     )
     blowup_speed: float = param(
