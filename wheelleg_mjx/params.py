@@ -353,7 +353,8 @@ class LearnerParams:
         "assumed, the size of the reward gap (≈0.01-0.1) between a stalled action 1 and a "
         "crossing action. Not calibrated: C3 (docs/calibration.md) asks t ≤ 2.2·10⁻³, the "
         "first effect of the right crossing action from the front stall, but C6 prefers 0.01: "
-        "measured 2026-12-18 with the serial learner (C MuJoCo, 500 trials of 40 s, seeds 0, "
+        "measured 2026-12-18 with the serial learner whose step stayed at yaw 0 (to be measured "
+        "again; C MuJoCo, 500 trials of 40 s, seeds 0, "
         "1, 2, 4 paired), t = 0.002 succeeded 2.4 times as often in training (1,063 against "
         "443 trials) and its greedy policies crossed fewer of the paper's cases (33 against "
         "40 of 56; no seed crossed more at 0.002, and retraining the same seeds moves a policy by "
@@ -367,7 +368,8 @@ class LearnerParams:
         "temperature schedule): the t of a training trial is t · temperature_decay^k after k "
         "completed trials, as α follows alpha_decay, so that the last trials are nearly "
         "greedy and the greedy policy's own loops are met, and unlearned, in training. "
-        "Measured 2026-12-18 with the serial learner (C MuJoCo, 500 trials of 40 s, seeds 0-4 "
+        "Measured 2026-12-18 with the serial learner whose step stayed at yaw 0 (C MuJoCo, 500 "
+        "trials of 40 s, seeds 0-4 "
         "paired with the defaults): at 0.99, 960 against 553 training successes, and greedy "
         "policies crossing 40 against 48 of the paper's 70 cases (docs/calibration.md)",
         "factor on t of eq. (6) after every completed trial",
@@ -399,7 +401,8 @@ class LearnerParams:
     max_trial_time: float = param(
         40.0,
         "s",
-        "calibrated (C6, docs/calibration.md; the paper gives no maximum time). A success "
+        "calibrated (C6, docs/calibration.md; the paper gives no maximum time), with the serial "
+        "trainer whose step stayed at yaw 0 (docs/calibration.md): to be measured again. A success "
         "takes 20-35 s. Measured 2026-12-18 with the serial learner (C MuJoCo, 500 trials, "
         "seeds 0-7 paired, greedy trials of 60 s): with 60 s training trials the greedy "
         "policies crossed 82 of the paper's 112 cases and 131 of 224 track yaws × sides (seeds "
@@ -427,7 +430,8 @@ class LearnerParams:
     initial_q: str = param(
         "flat",
         "-",
-        "calibrated (C6, docs/calibration.md; the paper does not give the initial weights). "
+        "calibrated (C6, docs/calibration.md; the paper does not give the initial weights), with "
+        "the serial trainer whose step stayed at yaw 0: to be measured again. "
         "'flat': each action starts at its return on flat ground, R/(1 − γ) with R of eq. (4) "
         "at its own V_d (the full V_d for action 1, the slowed one for actions 2-7): the "
         "regular mode is preferred wherever nothing was learned, and a crossing action is "
@@ -444,7 +448,8 @@ class LearnerParams:
     failure_value: float = param(
         -0.3,
         "m²/s²",
-        "calibrated (C6, docs/calibration.md; eq. (5) does not say what a trial that ends by "
+        "calibrated (C6, docs/calibration.md, with the serial trainer whose step stayed at yaw 0: "
+        "to be measured again; eq. (5) does not say what a trial that ends by "
         "failure, the CoM 0.5 m sideways or tipped over, is worth after its last transition). "
         "−0.3 is minus the return of driving on at full speed, 0.3²/(1 − γ) = 0.09/0.3: a "
         "failure costs what the rest of the trial would have earned. 0 ends the returns there, "
