@@ -115,15 +115,18 @@ class EnvConfig:
     def physics_steps_per_decision(self) -> int:
         return int(round(self.learner.decision_period / self.robot.timestep))
 
+    def decisions_in(self, seconds: float) -> int:
+        """Decisions of a trial of ``seconds``: its last one may end past them."""
+        return int(math.ceil(seconds / self.learner.decision_period - 1e-9))
+
     @property
     def decisions_per_trial(self) -> int:
-        return int(math.ceil(self.learner.max_trial_time / self.learner.decision_period - 1e-9))
+        return self.decisions_in(self.learner.max_trial_time)
 
     @property
     def eval_decisions_per_trial(self) -> int:
         """Decisions of a greedy evaluation's trial (``learner.eval_trial_time``)."""
-        lp = self.learner
-        return int(math.ceil(lp.eval_trial_time / lp.decision_period - 1e-9))
+        return self.decisions_in(self.learner.eval_trial_time)
 
     @property
     def physics_steps_per_trial(self) -> int:

@@ -302,6 +302,12 @@ class Transition(NamedTuple):
     end_value: jax.Array  # [B] V(s') of a terminal transition (td_error)
 
 
+def initial_traces(p: LearnerParams, b: int, n_units: int) -> jax.Array | None:
+    """``[b, n_units, 7]`` zero eligibility traces for B robots' new trials with
+    ``trace_lambda`` > 0 (Q(λ), an option), else None (the paper's eq. (9))."""
+    return jnp.zeros((b, n_units, N_ACTIONS), jnp.float32) if p.trace_lambda > 0 else None
+
+
 def accumulate_traces(
     p: LearnerParams, traces: jax.Array, phi: jax.Array, actions: jax.Array, valid: jax.Array
 ) -> jax.Array:
@@ -329,7 +335,7 @@ def traced_increment(
     A is the load of :func:`batched_increment`, so that with B = 1 this is Q(λ)'s
     w ← w + α δ e, and with λ = 0 it is :func:`batched_increment` itself.
     """
-    load, _ = load_and_drive(phi, actions, delta, valid)
+    load, _ = load_and_drive(phi, actions, delta, valid)  # the load of eq. (9)'s mean rule
     delta_m = jnp.where(jnp.asarray(valid, bool), delta, 0.0)
     drive = jnp.einsum("b,bna->na", delta_m, traces)
     return drive / jnp.maximum(1.0, load)
@@ -357,7 +363,7 @@ def q_learning_step(
     q_sa = jnp.take_along_axis(t.q, t.a_sym[:, None], axis=-1)[:, 0]
     delta = td_error(t.reward, q_sa, q_next, p.gamma, t.terminal, t.end_value)  # eq. (5)
     phi = features(t.s, grid)
-    if learner.traces is not None:  # Q(λ), an option beyond the paper
+    if learner.traces is not None:  # Q(λ), an option beyond the paper; "sum" moves as "mean"
         traces = accumulate_traces(p, learner.traces, phi, t.a_sym, t.valid)
         inc = traced_increment(phi, t.a_sym, delta, t.valid, traces)
         w, opt_state = apply_td_update(optimizer, learner.opt_state, w, inc, learner.trials_done, p)

@@ -270,14 +270,8 @@ def waiting_robots(trainer: Trainer, yaws: Any = None) -> Robots:
         best_x=jnp.zeros(b, jnp.float32),
         prev_a=jnp.full(b, -1, jnp.int32),
         hold=jnp.zeros(b, jnp.int32),
-        traces=initial_traces(trainer.env.config.learner, b, trainer.grid.centres.shape[0]),
+        traces=nrbf.initial_traces(trainer.env.config.learner, b, trainer.grid.centres.shape[0]),
     )
-
-
-def initial_traces(lp: LearnerParams, b: int, n_units: int) -> jax.Array | None:
-    """``[b, n_units, 7]`` zero eligibility traces with ``trace_lambda`` > 0 (Q(λ), an
-    option), else None."""
-    return jnp.zeros((b, n_units, nrbf.N_ACTIONS), jnp.float32) if lp.trace_lambda > 0 else None
 
 
 def count_actions(mask: jax.Array, actions: jax.Array) -> jax.Array:

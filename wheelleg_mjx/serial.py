@@ -366,9 +366,7 @@ class SerialTrainer:
         prev_a, hold = np.asarray([-1], np.int32), np.asarray([0], np.int32)
         t = np.float32(nrbf.trial_temperature(cfg.learner, temperature, self.trials_done))
         # Q(λ)'s traces (an option beyond the paper) start from zero in every trial.
-        traces = None
-        if cfg.learner.trace_lambda > 0:
-            traces = np.zeros((1, *np.shape(self.weights)), np.float32)
+        traces = nrbf.initial_traces(cfg.learner, 1, self.grid.centres.shape[0])
         learner = nrbf.LearnerState(
             self.weights, self.opt_state, np.int32(self.trials_done), traces
         )
