@@ -126,6 +126,9 @@ DEFAULT_LIMIT_S = 580.0  # a device command may run 600 s, the wheels' install i
 REFERENCE_POLICY = ROOT / "benchmarks/results/serial-cpu-2026-12-17/defaults-seed1"
 SERIAL_FILE = "serial_reproduce.json"
 POLL_S = 10.0  # how often a running measurement's files are copied into --out
+# --quick: XLA's CPU compiler without its MLIR fusion emitters, which halves the compile of
+# an MJX program (train's chunk: 39 s of CPU against 18 s, 2026-12-18)
+QUICK_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 # ----------------------------------------------------------------------------- cost model (GPU)
 
@@ -913,6 +916,15 @@ def scale(done: list[tuple[float, float]]) -> float:
     return min(2.0, max(0.5, sum(w for _, w in done) / est))
 
 
+def quick_xla_flags(flags: str) -> str:
+    """``XLA_FLAGS`` for ``--quick``: ``flags`` with :data:`QUICK_XLA_FLAG` added, unless
+    they set that option already (the caller's choice stands)."""
+    name = QUICK_XLA_FLAG.split("=")[0]
+    if any(f.split("=")[0] == name for f in flags.split()):
+        return flags
+    return f"{flags} {QUICK_XLA_FLAG}".strip()
+
+
 def should_run(estimate_s: float, left_s: float, first: bool) -> bool:
     """The first measurement of the list always starts; the others when they fit."""
     return first or estimate_s <= left_s
@@ -1254,6 +1266,8 @@ class Suite:
             self.args.work.mkdir(parents=True, exist_ok=True)
         self.work = pathlib.Path(tempfile.mkdtemp(prefix="gpu_suite-", dir=self.args.work))
         cores = self._split_cores()
+        if self.settings.quick:  # before JAX starts its CPU client, which reads them
+            os.environ["XLA_FLAGS"] = quick_xla_flags(os.environ.get("XLA_FLAGS", ""))
         from wheelleg_mjx import configure_jax
 
         configure_jax()

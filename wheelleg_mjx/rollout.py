@@ -257,11 +257,20 @@ def init_train_state(trainer: Trainer, seed: int) -> TrainState:
     )
 
 
+@functools.cache
+def _robot_shapes(program: tuple[E.EnvConfig, int, int]) -> E.EnvState:
+    """The shapes and dtypes of ``program``'s B robots' states (of :func:`wheelleg_mjx.env.reset`),
+    traced once per program: tracing the reset costs seconds, and every greedy evaluation and
+    every start of a run asks for them."""
+    env, b = _trainer_for(program, None).env, program[1]
+    return jax.eval_shape(lambda y: jax.vmap(E.reset, (None, 0))(env, y), jnp.zeros(b))
+
+
 def waiting_robots(trainer: Trainer, yaws: Any = None) -> Robots:
     """B robots that wait for their first trial: it starts at the next decision, before the
     step yaw ``yaws`` ``[B]`` in the ``ONCE`` mode, a newly drawn one in training."""
     b = trainer.config.num_envs
-    shapes = jax.eval_shape(lambda y: jax.vmap(E.reset, (None, 0))(trainer.env, y), jnp.zeros(b))
+    shapes = _robot_shapes(trainer.config.program)
     states = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
     yaws = jnp.zeros(b) if yaws is None else jnp.asarray(yaws, jnp.float32)
     states = states._replace(yaw=yaws, outcome=jnp.full(b, NOT_STARTED, jnp.int32))
