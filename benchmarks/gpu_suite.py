@@ -12,22 +12,22 @@ equivalent stand-alone command and the numbers; a measurement still running at
 =============== ============================================================ ========= =====
 name            what it runs (the same functions as the command)              GPU est.  quick
 =============== ============================================================ ========= =====
-learning        ``python -m wheelleg_mjx.reproduce --seeds 8 --num-envs 256``   560 s   140 s
+learning        ``python -m wheelleg_mjx.reproduce --seeds 8 --num-envs 256``   560 s    92 s
                 (500 flowing trials per run, then every greedy policy on both
                 sides)
-train           ``python -m wheelleg_mjx.train --num-envs 256`` (the README)    310 s    45 s
-time_to_policy  ``benchmarks/time_to_policy.py --sizes 1024 --seeds 1            490 s    10 s
+train           ``python -m wheelleg_mjx.train --num-envs 256`` (the README)    310 s    22 s
+time_to_policy  ``benchmarks/time_to_policy.py --sizes 1024 --seeds 1            490 s     5 s
                 --max-trials 2048 --serial-trials 3``
-evaluate        ``evaluate --backend mjx --suite paper`` for the rule, the      1200 s    35 s
+evaluate        ``evaluate --backend mjx --suite paper`` for the rule, the      1200 s    20 s
                 committed serial policy (seed 1, 2026-12-17) and this call's     (120 s a
                 learned policy, one MJX program per scene, scene after scene     scene)
                 while the budget lasts
-throughput      ``benchmarks/throughput.py --sizes 16384 --trial-time 1.5        190 s    10 s
+throughput      ``benchmarks/throughput.py --sizes 16384 --trial-time 1.5        190 s     4 s
                 --serial-trials 1 --compare-envs 0`` (trainer, both ceilings,
                 the fused serial trainer, bare ``mj_step``)
-step_latency    ``benchmarks/step_latency.py --sizes 256,1024,4096``             420 s    70 s
+step_latency    ``benchmarks/step_latency.py --sizes 256,1024,4096``             420 s    32 s
 precision       the trainer at 16,384 robots, 1.5 s trials, with
-                ``jax_default_matmul_precision`` highest (the package's) and     90 s    70 s
+                ``jax_default_matmul_precision`` highest (the package's) and     90 s    33 s
                 default, one after the other
 =============== ============================================================ ========= =====
 
@@ -40,9 +40,10 @@ stacked program). Training to T trials with B robots is counted as T / B trials 
 length on every robot, rounded up to whole chunks (the run stops at the end of the chunk that
 reaches T): an upper bound, since flowing trials that end early make room for the next at
 once. Each is computed from its settings by the ``estimate_*`` functions below. The quick ones
-are the CPU seconds each took on this project's 2-core CPU (2026-12-18), 380-450 s in all; with
-other jobs on both cores (load average 8-11) the whole ``--quick`` took 13-17 minutes of wall
-time, at load average 5-6 (on the chunk API) 385 s.
+are the CPU seconds each took in a ``--quick`` run on this project's 2-core CPU, measured with
+other work on both cores (2026-12-18): 205-212 s in all, and as much wall time, its process
+having about one core (412 s of CPU before ``--quick`` compiled without XLA's CPU fusion
+emitters and the trainer traced its robots' state shapes once per program).
 ``--estimate NAME=S`` replaces one, ``--plan`` prints the plan and runs nothing. At these
 estimates the whole list takes about 3,300 s of GPU: the default budget runs ``learning``
 alone, and the suite prints the ``--only`` list of what it skipped, for the next call.
@@ -70,12 +71,13 @@ and the next calls the same with ``--only`` the list the previous one printed. O
 
 ``--quick`` checks that every measurement runs and writes its file; its numbers mean nothing.
 It runs 2 robots (2 runs of 2 for ``learning``) in 0.9 s trials, with XLA's optimisations off
-(``jax_disable_most_optimizations``: compiling, not running, is what costs on a CPU), the
-throughput without its two ceilings and the step latency of ``mjx.step`` alone (each is one
-more compile; tests/test_benchmark.py runs them), ``train`` with ``--backend mjx`` (on a CPU
-``auto`` picks the serial trainer) and chunks of one trial (3 decisions); its programs are
-shared where the sizes agree (train, time_to_policy, throughput and precision compile one
-training chunk).
+(``jax_disable_most_optimizations``: compiling, not running, is what costs on a CPU) and
+without its CPU fusion emitters (``--xla_cpu_use_fusion_emitters=false`` added to
+``XLA_FLAGS``: half the compile of an MJX program), the throughput without its two ceilings
+and the step latency of ``mjx.step`` alone (each is one more compile; tests/test_benchmark.py
+runs them), ``train`` with ``--backend mjx`` (on a CPU ``auto`` picks the serial trainer) and
+chunks of one trial (3 decisions); its programs are shared where the sizes agree (train,
+time_to_policy, throughput and precision compile one training chunk).
 
 Files in ``--out``: at most 8 (what the device returns), names of letters, digits and ``._-``:
 ``<name>.json`` for each measurement that ran, ``serial_reproduce.json``, and the learning
@@ -127,7 +129,8 @@ REFERENCE_POLICY = ROOT / "benchmarks/results/serial-cpu-2026-12-17/defaults-see
 SERIAL_FILE = "serial_reproduce.json"
 POLL_S = 10.0  # how often a running measurement's files are copied into --out
 # --quick: XLA's CPU compiler without its MLIR fusion emitters, which halves the compile of
-# an MJX program (train's chunk: 39 s of CPU against 18 s, 2026-12-18)
+# an MJX program (train's quick chunk: 18 s of CPU against 39 s, measured with other work on
+# the cores, 2026-12-18)
 QUICK_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 # ----------------------------------------------------------------------------- cost model (GPU)
@@ -838,7 +841,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
         lambda s: estimate_learning(
             _flag(s.learning_argv, "--seeds", 8), *_training_shape(s.learning_argv)
         ),
-        140.0,
+        92.0,
         run_learning,
         learning_headline,
     ),
@@ -847,7 +850,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
         "the README's main command: its chunks' wall time and its greedy policy",
         lambda s: "python -m wheelleg_mjx.train " + shlex.join(s.train_argv),
         lambda s: estimate_train(*_training_shape(s.train_argv)),
-        45.0,
+        22.0,
         run_train,
         train_headline,
     ),
@@ -856,7 +859,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
         "wall time from a cold start until the greedy policy crosses, serial projection",
         _ttp_command,
         _gpu_ttp,
-        10.0,
+        5.0,
         run_time_to_policy,
         ttp_headline,
     ),
@@ -868,7 +871,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
             "--policy rule | --run DIR" + s.set_flags()
         ),
         lambda s: 10 * estimate_evaluate_scene(9, s.evaluate_trial_s or 60.0),
-        35.0,
+        20.0,
         run_evaluate,
         evaluate_headline,
         first_part=lambda s: estimate_evaluate_scene(9, s.evaluate_trial_s or 60.0),
@@ -878,7 +881,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
         "the trainer at the defaults, both ceilings and the fused serial trainer, one call",
         _throughput_command,
         lambda s: estimate_throughput(s.throughput[0][0], s.throughput[1]),
-        10.0,
+        4.0,
         run_throughput,
         throughput_headline,
     ),
@@ -887,7 +890,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
         "one batched 1 ms step and its stages at 256, 1024 and 4096 robots",
         _step_latency_command,
         _gpu_step_latency,
-        70.0,
+        32.0,
         run_step_latency,
         step_latency_headline,
     ),
@@ -896,7 +899,7 @@ MEASUREMENTS: tuple[Measurement, ...] = (
         "the trainer's speed at full-precision (highest) against default matmuls",
         _precision_command,
         lambda s: estimate_precision(*s.precision),
-        70.0,
+        33.0,
         run_precision,
         precision_headline,
     ),
@@ -1493,7 +1496,7 @@ def _parser() -> Parser:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="every measurement at a toy size, for a CPU (about 6 CPU minutes on 2 cores)",
+        help="every measurement at a toy size, for a CPU (about 3.5 CPU minutes on 2 cores)",
     )
     p.add_argument(
         "--estimate",

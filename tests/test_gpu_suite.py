@@ -143,6 +143,13 @@ def test_estimates_scale_with_what_was_seen(gs):
         assert 30 < m.gpu_estimate(s) < 2000, m.name
 
 
+def test_quick_adds_its_xla_flag_unless_given(gs):
+    assert gs.quick_xla_flags("") == gs.QUICK_XLA_FLAG
+    assert gs.quick_xla_flags("--xla_dump_to=/tmp/x") == f"--xla_dump_to=/tmp/x {gs.QUICK_XLA_FLAG}"
+    mine = "--xla_cpu_use_fusion_emitters=true"
+    assert gs.quick_xla_flags(mine) == mine
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
