@@ -7,6 +7,16 @@ for each yaw's scene). The two models differ only by float rounding of the step'
 3·10⁻⁶ m); the row gives both successes, and the first decision where the action sequences
 part, at the first yaw where the outcomes differ.
 
+``--temperature T`` (and ``--repeats R``): the learned policy frozen, actions drawn by eq. (6)
+at temperature T as in training but with no update, on the same 16 yaws (direct side), R
+trials each: how much of the training trials' success the frozen policy keeps. A training
+trial also learns while it runs: at a stall each update lowers the value of the action that
+does nothing, and the next draw moves on.
+
+``--trace YAW`` (and ``--mirror``): one greedy trial on the training track, one line per
+decision: x, the filtered eq. (1) forces, β, the seven Q-values in the symmetric frame of
+eq. (7) and the action taken, to read where a greedy policy loops.
+
 ``--margin M`` (and ``--hold K``): the paper's 14 cases under a greedy policy with hysteresis,
 an evaluation beyond eq. (3): the previous action is kept while its Q-value is within M
 (m²/s²) of the largest, and a crossing action once chosen is kept for K decisions. M = 0,
@@ -14,6 +24,8 @@ K = 1 is eq. (3) itself. One JSON line per run folder::
 
     python benchmarks/greedy_probe.py --paths RUN...
     python benchmarks/greedy_probe.py --margin 0.003 RUN...
+    python benchmarks/greedy_probe.py --temperature 0.01 --repeats 2 RUN...
+    python benchmarks/greedy_probe.py --trace 15 RUN
 """
 
 from __future__ import annotations
@@ -71,6 +83,73 @@ class Sticky(EV.Greedy):
         return action
 
 
+class Frozen(EV.Greedy):
+    """The learned policy with eq. (6)'s draw at ``temperature`` and no learning."""
+
+    def __init__(self, policy: Policy, start_speed: float, temperature: float, seed: int):
+        super().__init__(policy, start_speed)
+        self.temperature, self.rng = temperature, np.random.default_rng(seed)
+
+    def __call__(self, info, robot) -> int:
+        if super().__call__(info, robot) == ctl.ADVANCE and not self.learning:
+            return ctl.ADVANCE
+        q = self.policy.q_values(info.fx, info.beta)
+        p = np.exp((q - q.max()) / self.temperature)
+        a = int(self.rng.choice(len(q), p=p / p.sum()))
+        return int(symmetry.physical_action(a, info.beta))
+
+
+def frozen_row(run: pathlib.Path, temperature: float, repeats: int) -> dict:
+    cfg, policy = config(), load_policy(run)
+    ev = EV.Evaluator(cfg)
+    outcomes = [
+        [
+            ev.run(
+                Frozen(policy, cfg.learner.start_speed, temperature, 1000 * k + i),
+                EV.Case.of("training", 0, yaw=float(yaw)),
+            )["outcome"]
+            for k in range(repeats)
+        ]
+        for i, yaw in enumerate(YAWS)
+    ]
+    crossed = sum(o == "success" for row in outcomes for o in row)
+    return {
+        "run": str(run),
+        "temperature": temperature,
+        "yaws": YAWS.tolist(),
+        "outcomes": outcomes,
+        "crossed": crossed,
+        "of": len(YAWS) * repeats,
+    }
+
+
+def trace(run: pathlib.Path, yaw: float, mirror: bool) -> None:
+    cfg, policy = config(), load_policy(run)
+    greedy = EV.Greedy(policy, cfg.learner.start_speed)
+    rows = []
+
+    def traced(info, robot) -> int:
+        action = greedy(info, robot)
+        if info is not None and greedy.learning:
+            q = policy.q_values(info.fx, info.beta)
+            rows.append((float(robot.d.qpos[0]), info.fx, info.beta, q, action))
+        return action
+
+    r = EV.Evaluator(cfg).run(traced, EV.Case.of("training", 0, yaw=yaw, mirror=mirror))
+    side = " mirrored" if mirror else ""
+    print(
+        f"{run}: yaw {yaw:g}{side}: {r['outcome']} after {r['time_s']:.1f} s, {r['stage']['name']}"
+    )
+    print(
+        "x (m)  | f_x FL, FR, RL, RR (N)      | β (rad) "
+        "| Q, symmetric frame (10⁻³ m²/s²)       | action"
+    )
+    for x, fx, beta, q, a in rows:
+        fxs = " ".join(f"{f:6.1f}" for f in fx)
+        qs = " ".join(f"{v * 1e3:6.1f}" for v in q)
+        print(f"{x:6.3f} | {fxs} | {beta:+.3f}  | {qs} | {a}")
+
+
 def margin_row(run: pathlib.Path, margin: float, hold: int) -> dict:
     cfg, policy = config(), load_policy(run)
     ev, cases = EV.Evaluator(cfg), EV.paper_suite()
@@ -119,7 +198,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--paths", action="store_true", help="trainer's path against evaluate's")
     p.add_argument("--margin", type=float, default=0.0, help="hysteresis margin (m²/s²)")
     p.add_argument("--hold", type=int, default=1, help="decisions a crossing action is held")
+    p.add_argument("--temperature", type=float, help="frozen policy with eq. (6) at this t")
+    p.add_argument("--repeats", type=int, default=1, help="--temperature: trials per yaw")
+    p.add_argument(
+        "--trace", type=float, metavar="YAW", help="one greedy trial, decision by decision"
+    )
+    p.add_argument("--mirror", action="store_true", help="--trace: the mirrored track")
     args = p.parse_args(argv)
+    if args.temperature is not None and not (
+        np.isfinite(args.temperature) and args.temperature > 0
+    ):
+        p.error(f"--temperature must be > 0, got {args.temperature}")
+    if args.repeats < 1:
+        p.error(f"--repeats must be >= 1, got {args.repeats}")
+    if args.trace is not None and not 0.0 <= args.trace <= 15.0:
+        p.error(f"--trace must be a yaw in [0, 15] degrees, got {args.trace}")
     if not (np.isfinite(args.margin) and args.margin >= 0):
         p.error(f"--margin must be >= 0, got {args.margin}")
     if args.hold < 1:
@@ -128,7 +221,15 @@ def main(argv: list[str] | None = None) -> int:
         if not (run / "policy.npz").is_file():
             p.error(f"{run}: no policy.npz")
     for run in args.runs:
-        row = paths_row(run) if args.paths else margin_row(run, args.margin, args.hold)
+        if args.trace is not None:
+            trace(run, args.trace, args.mirror)
+            continue
+        if args.paths:
+            row = paths_row(run)
+        elif args.temperature is not None:
+            row = frozen_row(run, args.temperature, args.repeats)
+        else:
+            row = margin_row(run, args.margin, args.hold)
         print(json.dumps(row), flush=True)
     return 0
 
