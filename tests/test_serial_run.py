@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 import time
@@ -262,6 +263,9 @@ def test_serial_reproduction_draws_fig6_once(tmp_path):
     }  # fmt: skip
     assert len(points[0]["cases"]) == len(ev.paper_suite()) == 14
     assert f"Fig. 6 in {out / fig6.PLOT_FILE}" in r.stdout
+    # one job at a time is not pinned: two reproductions side by side do not share a core
+    log = (out / "seed-0" / SR.LOG_FILE).read_text()
+    assert f"cores: {sorted(os.sched_getaffinity(0))}" in log
     assert (out / fig6.PLOT_FILE).stat().st_size > 10_000
     r = run_cli("--resume", str(out), module="wheelleg_mjx.reproduce")
     assert r.returncode == 0, r.stderr[-2000:]

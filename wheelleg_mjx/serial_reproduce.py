@@ -5,19 +5,18 @@
 
 Each run (a seed, or a seed × temperature of ``--temperatures``) is the paper's serial trainer
 (:func:`wheelleg_mjx.serial.train`: one robot in C MuJoCo, one trial after another) in a
-process of its own, pinned to one core with XLA's CPU thread pool off, ``--jobs`` processes at
-a time. Each writes a full run folder, ``DIR/seed-S`` (``DIR/seed-S-tT`` with several
-temperatures), as ``train --backend serial --out`` does, so that ``evaluate``, ``fig6`` and
-``render --run`` read it. The same process then runs the run's greedy policy on the training
-track at :data:`EVAL_YAWS` evenly spaced yaws in [0, yaw_max] on both mirror sides (as the
-MJX trainer's greedy evaluation) and on the paper's 14 cases
-(:func:`wheelleg_mjx.evaluate.paper_suite`), ``--eval-trial-time`` seconds each, and writes
-them to the folder's ``greedy.json``. This process prints the runs' progress and writes
-``DIR/results.json`` with the keys of the MJX backend's (:mod:`wheelleg_mjx.reproduce`; a
-chunk there is a block of ``--checkpoint-every`` trials here) plus the paper suite's, and
-the learning curve. ``--resume DIR`` skips the runs that finished and continues the others
-from their last checkpoint.
-"""
+process of its own with XLA's CPU thread pool off, ``--jobs`` processes at a time, each pinned
+to one of the cores this process may use (``taskset``) when ``--jobs`` is above 1. Each writes
+a full run folder, ``DIR/seed-S`` (``DIR/seed-S-tT`` with several temperatures), as ``train
+--backend serial --out`` does, so that ``evaluate``, ``fig6`` and ``render --run`` read it. The
+same process then runs the run's greedy policy on the training track at :data:`EVAL_YAWS`
+evenly spaced yaws in [0, yaw_max] on both mirror sides (as the MJX trainer's greedy
+evaluation) and on the paper's 14 cases (:func:`wheelleg_mjx.evaluate.paper_suite`),
+``--eval-trial-time`` seconds each, and writes them to the folder's ``greedy.json``. This
+process prints the runs' progress and writes ``DIR/results.json`` with the keys of the MJX
+backend's (:mod:`wheelleg_mjx.reproduce`; a chunk there is a block of ``--checkpoint-every``
+trials here) plus the paper suite's, and the learning curve. ``--resume DIR`` skips the runs
+that finished and continues the others from their last checkpoint."""
 
 from __future__ import annotations
 
@@ -137,6 +136,8 @@ def worker_main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpu", type=int, default=None)
     args = p.parse_args(argv)
     _pin_to_one_core(args.cpu)
+    if hasattr(os, "sched_getaffinity"):
+        print(f"cores: {sorted(os.sched_getaffinity(0))}", flush=True)
     from wheelleg_mjx import configure_jax
 
     configure_jax()
@@ -304,7 +305,10 @@ def reproduce_serial(
     done_before = len(folders) - len(todo)
     if resume:
         log(f"resumed {out}: {done_before} of {len(folders)} runs finished")
-    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    # Several jobs: one core each, of the cores this process may use. One job: no pinning, so
+    # that reproductions started side by side (each with --jobs 1) do not share one core.
+    pin = jobs > 1 and hasattr(os, "sched_getaffinity")
+    allowed = sorted(os.sched_getaffinity(0)) if pin else []
     log(
         f"{len(folders)} serial runs of {config.trials} trials, {jobs} at a time "
         f"(one process per core, C MuJoCo); logs in {out}/<run>/{LOG_FILE}"
