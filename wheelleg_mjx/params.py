@@ -353,12 +353,12 @@ class LearnerParams:
         "assumed, the size of the reward gap (≈0.01-0.1) between a stalled action 1 and a "
         "crossing action. Not calibrated: C3 (docs/calibration.md) asks t ≤ 2.2·10⁻³, the "
         "first effect of the right crossing action from the front stall, but C6 prefers 0.01: "
-        "measured 2026-12-18 with the serial learner whose step stayed at yaw 0 (to be measured "
-        "again; C MuJoCo, 500 trials of 40 s, seeds 0, "
-        "1, 2, 4 paired), t = 0.002 succeeded 2.4 times as often in training (1,063 against "
-        "443 trials) and its greedy policies crossed fewer of the paper's cases (33 against "
-        "40 of 56; no seed crossed more at 0.002, and retraining the same seeds moves a policy by "
-        "a few cases): docs/calibration.md, 'The temperature'",
+        "measured 2026-12-18 with the serial learner (C MuJoCo, 500 trials of 40 s, seeds 0 "
+        "and 1 paired, greedy trials of 60 s), t = 0.002 succeeded 3.3 times as often in "
+        "training (317 against 97 trials) and its greedy policies crossed fewer of the paper's "
+        "cases (14 against 20 of 28) and track yaws (31 against 35 of 64), as it had with the "
+        "trainer whose step stayed at yaw 0 (seeds 0, 1, 2, 4: 33 against 40 of 56 cases): "
+        "docs/calibration.md, 'The corrected trainer' and 'The temperature'",
         "t, Boltzmann temperature of eq. (6)",
     )
     temperature_decay: float = param(
