@@ -3,11 +3,32 @@
 It runs on as many worker processes as the machine has cores (pytest-xdist, ``-n auto`` in
 pyproject.toml), one test module per worker at a time, so that module-scoped fixtures and
 jitted functions compile once. Compiling MJX programs dominates the suite's time.
+
+To compile faster, the suite turns off XLA's CPU fusion emitters
+(``--xla_cpu_use_fusion_emitters=false`` added to ``XLA_FLAGS`` before JAX starts its CPU
+client, which reads them; a value of that option already in ``XLA_FLAGS`` stands). It roughly
+halves the compile of an MJX program on the CPU; the tests' subprocesses inherit it. The
+package's commands do not set it: their programs compile as XLA's defaults have them.
 """
 
 from __future__ import annotations
 
-from wheelleg_mjx import configure_jax
+import os
+
+FAST_COMPILE_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def with_flag(flags: str, flag: str) -> str:
+    """``flags`` with ``flag`` added, unless they set that option already."""
+    name = flag.split("=")[0]
+    if any(f.split("=")[0] == name for f in flags.split()):
+        return flags
+    return f"{flags} {flag}".strip()
+
+
+os.environ["XLA_FLAGS"] = with_flag(os.environ.get("XLA_FLAGS", ""), FAST_COMPILE_XLA_FLAG)
+
+from wheelleg_mjx import configure_jax  # noqa: E402
 
 configure_jax()
 

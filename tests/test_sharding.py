@@ -130,7 +130,8 @@ def compare() -> dict:
 
 @pytest.fixture(scope="module")
 def four_devices():
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={DEVICES}")
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={DEVICES}"
+    env = dict(os.environ, XLA_FLAGS=flags.strip())
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *sys.path])
     r = subprocess.run(
         [sys.executable, __file__], env=env, capture_output=True, text=True, timeout=600
