@@ -4,18 +4,24 @@ It runs on as many worker processes as the machine has cores (pytest-xdist, ``-n
 pyproject.toml), one test module per worker at a time, so that module-scoped fixtures and
 jitted functions compile once. Compiling MJX programs dominates the suite's time.
 
-To compile faster, the suite turns off XLA's CPU fusion emitters
-(``--xla_cpu_use_fusion_emitters=false`` added to ``XLA_FLAGS`` before JAX starts its CPU
-client, which reads them; a value of that option already in ``XLA_FLAGS`` stands). It roughly
-halves the compile of an MJX program on the CPU; the tests' subprocesses inherit it. The
-package's commands do not set it: their programs compile as XLA's defaults have them.
+To compile faster, the suite has XLA's CPU compiler skip most of its work: it adds
+``--xla_cpu_use_fusion_emitters=false`` (XLA's older fusion emitters, which compile an MJX
+program in about two thirds of the time) and ``--xla_backend_optimization_level=0`` (LLVM
+without its optimisation passes: another third off; the programs run about twice as slowly,
+a small cost at the suite's toy sizes) to ``XLA_FLAGS`` before JAX starts its CPU client,
+which reads them. A value of either option already in ``XLA_FLAGS`` stands. The tests'
+subprocesses inherit them. The package's commands set neither: their programs compile as
+XLA's defaults have them.
 """
 
 from __future__ import annotations
 
 import os
 
-FAST_COMPILE_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+FAST_COMPILE_XLA_FLAGS = (
+    "--xla_cpu_use_fusion_emitters=false",
+    "--xla_backend_optimization_level=0",
+)
 
 
 def with_flag(flags: str, flag: str) -> str:
@@ -26,7 +32,10 @@ def with_flag(flags: str, flag: str) -> str:
     return f"{flags} {flag}".strip()
 
 
-os.environ["XLA_FLAGS"] = with_flag(os.environ.get("XLA_FLAGS", ""), FAST_COMPILE_XLA_FLAG)
+_flags = os.environ.get("XLA_FLAGS", "")
+for _flag in FAST_COMPILE_XLA_FLAGS:
+    _flags = with_flag(_flags, _flag)
+os.environ["XLA_FLAGS"] = _flags
 
 from wheelleg_mjx import configure_jax  # noqa: E402
 
