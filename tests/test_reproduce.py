@@ -10,7 +10,7 @@ import pytest
 from test_train import CONFIG, assert_one_line_error, run_cli
 
 from wheelleg_mjx import env as E
-from wheelleg_mjx import report, rollout, runner
+from wheelleg_mjx import report, rollout, runner, symmetry
 from wheelleg_mjx import reproduce as R
 from wheelleg_mjx import train as T
 from wheelleg_mjx.policy import load_policy
@@ -39,6 +39,20 @@ def test_runs_are_temperature_major_with_the_same_seeds():
     assert RUNS == [R.Run(t0, s), R.Run(t0, s + 1), R.Run(OTHER_T, s), R.Run(OTHER_T, s + 1)]
 
 
+def _mirror_pairs(usage: list[int]) -> list[int]:
+    """Action counts with each action and its mirror (``symmetry.ACTION_MIRROR``) together.
+
+    An action picked in the symmetric frame of eq. (7) is mirrored where β < 0. On the
+    straight track β is 0 up to rounding at the home pose, so which action of a mirror pair
+    the robot takes there depends on how XLA compiled the program (the stacked one or the
+    single one); its update in the symmetric frame is the same, as the weights show."""
+    pairs = sorted({min(a, m) for a, m in enumerate(symmetry.ACTION_MIRROR)})
+    return [
+        sum(usage[a] for a in range(len(usage)) if min(a, symmetry.ACTION_MIRROR[a]) == p)
+        for p in pairs
+    ]
+
+
 def test_each_run_is_the_single_trainer_run(reproduction, tmp_path):
     out, results = reproduction
     weights = np.load(out / "weights.npy")
@@ -58,8 +72,9 @@ def test_each_run_is_the_single_trainer_run(reproduction, tmp_path):
     assert len(results["chunks"]) == len(train_rows) == 2
     for mine, theirs in zip(results["chunks"], train_rows, strict=True):
         last = mine["per_run"][-1]
-        for key in ("trials_done", "outcomes", "updates", "action_usage"):
+        for key in ("trials_done", "outcomes", "updates"):
             assert last[key] == theirs[key], key
+        assert _mirror_pairs(last["action_usage"]) == _mirror_pairs(theirs["action_usage"])
         assert last["mean_reward"] == pytest.approx(theirs["mean_reward"], rel=1e-4, abs=1e-7)
     # The greedy evaluation: the trainer's, one outcome per yaw and run.
     g = results["greedy"]
