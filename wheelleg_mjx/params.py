@@ -401,13 +401,15 @@ class LearnerParams:
     max_trial_time: float = param(
         40.0,
         "s",
-        "calibrated (C6, docs/calibration.md; the paper gives no maximum time), with the serial "
-        "trainer whose step stayed at yaw 0 (docs/calibration.md): to be measured again. A success "
+        "calibrated (C6, docs/calibration.md; the paper gives no maximum time). A success "
         "takes 20-35 s. Measured 2026-12-18 with the serial learner (C MuJoCo, 500 trials, "
-        "seeds 0-7 paired, greedy trials of 60 s): with 60 s training trials the greedy "
-        "policies crossed 82 of the paper's 112 cases and 131 of 224 track yaws × sides (seeds "
-        "1-7), against 93 and 158 with 40 s, although training succeeded more often (1,150 "
-        "against 852 trials): longer trials spend the learning on long stalls",
+        "greedy trials of 60 s, seeds 0 and 1 paired): with 60 s training trials the greedy "
+        "policies crossed 7 of the paper's 28 cases and 16 of 64 track yaws × sides, against "
+        "20 and 35 with 40 s, although training succeeded more often (240 against 97 trials), "
+        "and left the corridor sideways in 63 of their last 200 trials (40 s: 28); with 30 s "
+        "(seed 0) 8 against 9 of 14 cases, 32 against 55 training successes. The trainer "
+        "whose step stayed at yaw 0 had shown the same for 60 s over seeds 0-7 (82 against 93 "
+        "of 112 cases)",
         "a training trial ends after this (a time-out)",
     )
     eval_trial_time: float = param(
