@@ -17,6 +17,9 @@ does nothing, and the next draw moves on.
 decision: x, the filtered eq. (1) forces, β, the seven Q-values in the symmetric frame of
 eq. (7) and the action taken, to read where a greedy policy loops.
 
+``--floor F`` (with ``--margin``'s run): the paper's 14 cases with every NRBF weight below F
+raised to F, a diagnostic of the weights that eq. (9) pushes below any return eq. (4) allows.
+
 ``--margin M`` (and ``--hold K``): the paper's 14 cases under a greedy policy with hysteresis,
 an evaluation beyond eq. (3): the previous action is kept while its Q-value is within M
 (m²/s²) of the largest, and a crossing action once chosen is kept for K decisions. M = 0,
@@ -26,6 +29,7 @@ K = 1 is eq. (3) itself. One JSON line per run folder::
     python benchmarks/greedy_probe.py --margin 0.003 RUN...
     python benchmarks/greedy_probe.py --temperature 0.01 --repeats 2 RUN...
     python benchmarks/greedy_probe.py --trace 15 RUN
+    python benchmarks/greedy_probe.py --floor -0.3 RUN...
 """
 
 from __future__ import annotations
@@ -150,13 +154,16 @@ def trace(run: pathlib.Path, yaw: float, mirror: bool) -> None:
         print(f"{x:6.3f} | {fxs} | {beta:+.3f}  | {qs} | {a}")
 
 
-def margin_row(run: pathlib.Path, margin: float, hold: int) -> dict:
+def margin_row(run: pathlib.Path, margin: float, hold: int, floor: float | None = None) -> dict:
     cfg, policy = config(), load_policy(run)
+    if floor is not None:
+        policy = dataclasses.replace(policy, weights=np.maximum(policy.weights, floor))
     ev, cases = EV.Evaluator(cfg), EV.paper_suite()
     rows = [ev.run(Sticky(policy, cfg.learner.start_speed, margin, hold), c) for c in cases]
     return {
         "run": str(run),
         "margin": margin,
+        "floor": floor,
         "hold": hold,
         "crossed": sum(r["success"] for r in rows),
         "failed": [r["case"] for r in rows if not r["success"]],
@@ -198,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--paths", action="store_true", help="trainer's path against evaluate's")
     p.add_argument("--margin", type=float, default=0.0, help="hysteresis margin (m²/s²)")
     p.add_argument("--hold", type=int, default=1, help="decisions a crossing action is held")
+    p.add_argument("--floor", type=float, help="the weights clipped below at this (m²/s²)")
     p.add_argument("--temperature", type=float, help="frozen policy with eq. (6) at this t")
     p.add_argument("--repeats", type=int, default=1, help="--temperature: trials per yaw")
     p.add_argument(
@@ -209,6 +217,8 @@ def main(argv: list[str] | None = None) -> int:
         np.isfinite(args.temperature) and args.temperature > 0
     ):
         p.error(f"--temperature must be > 0, got {args.temperature}")
+    if args.floor is not None and not np.isfinite(args.floor):
+        p.error(f"--floor must be finite, got {args.floor}")
     if args.repeats < 1:
         p.error(f"--repeats must be >= 1, got {args.repeats}")
     if args.trace is not None and not 0.0 <= args.trace <= 15.0:
@@ -229,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
         elif args.temperature is not None:
             row = frozen_row(run, args.temperature, args.repeats)
         else:
-            row = margin_row(run, args.margin, args.hold)
+            row = margin_row(run, args.margin, args.hold, args.floor)
         print(json.dumps(row), flush=True)
     return 0
 
