@@ -222,7 +222,8 @@ def _probe_actions(evaluator, controller) -> list[int]:
 def test_greedy_with_hysteresis_is_eq3_at_margin_0_and_holds_at_a_large_one(evaluator):
     """benchmarks/greedy_probe.py: at margin 0 and no hold its greedy is evaluate's eq. (3),
     action for action, with a committed learned policy; with a margin larger than any Q-value
-    gap it keeps the first learning decision's action for the whole trial."""
+    gap it keeps the first learning decision's action for the whole trial; its frozen policy
+    with eq. (6)'s draw at t → 0 is eq. (3) too."""
     from test_train import load_script
 
     from wheelleg_mjx.policy import load_policy
@@ -237,6 +238,8 @@ def test_greedy_with_hysteresis_is_eq3_at_margin_0_and_holds_at_a_large_one(eval
     sticky = _probe_actions(evaluator, probe.Sticky(policy, v0, margin=10.0))
     first = next(i for i, a in enumerate(sticky) if a != sticky[0]) if len(set(sticky)) > 1 else 0
     assert len(set(sticky[first:])) == 1
+    # the frozen policy of --temperature: eq. (6)'s draw, which at t → 0 is eq. (3)
+    assert _probe_actions(evaluator, probe.Frozen(policy, v0, 1e-9, seed=0)) == greedy
 
 
 def test_action_1_alone_fails_the_training_track_and_the_cylinder(evaluator):
