@@ -922,10 +922,9 @@ def scale(done: list[tuple[float, float]]) -> float:
 def quick_xla_flags(flags: str) -> str:
     """``XLA_FLAGS`` for ``--quick``: ``flags`` with :data:`QUICK_XLA_FLAG` added, unless
     they set that option already (the caller's choice stands)."""
-    name = QUICK_XLA_FLAG.split("=")[0]
-    if any(f.split("=")[0] == name for f in flags.split()):
-        return flags
-    return f"{flags} {QUICK_XLA_FLAG}".strip()
+    from wheelleg_mjx import with_xla_flag
+
+    return with_xla_flag(flags, QUICK_XLA_FLAG)
 
 
 def should_run(estimate_s: float, left_s: float, first: bool) -> bool:

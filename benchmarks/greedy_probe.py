@@ -42,7 +42,7 @@ import sys
 import jax.numpy as jnp
 import numpy as np
 
-from wheelleg_mjx import configure_jax, serial, symmetry
+from wheelleg_mjx import configure_jax, nrbf, serial, symmetry
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import evaluate as EV
 from wheelleg_mjx.cli import Parser
@@ -98,8 +98,8 @@ class Frozen(EV.Greedy):
         if super().__call__(info, robot) == ctl.ADVANCE and not self.learning:
             return ctl.ADVANCE
         q = self.policy.q_values(info.fx, info.beta)
-        p = np.exp((q - q.max()) / self.temperature)
-        a = int(self.rng.choice(len(q), p=p / p.sum()))
+        p = np.asarray(nrbf.boltzmann_probs(jnp.asarray(q), self.temperature), np.float64)
+        a = int(self.rng.choice(len(q), p=p / p.sum()))  # eq. (6)
         return int(symmetry.physical_action(a, info.beta))
 
 

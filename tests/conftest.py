@@ -18,26 +18,17 @@ from __future__ import annotations
 
 import os
 
+from wheelleg_mjx import configure_jax, with_xla_flag  # importing starts no JAX client
+
 FAST_COMPILE_XLA_FLAGS = (
     "--xla_cpu_use_fusion_emitters=false",
     "--xla_backend_optimization_level=0",
 )
 
-
-def with_flag(flags: str, flag: str) -> str:
-    """``flags`` with ``flag`` added, unless they set that option already."""
-    name = flag.split("=")[0]
-    if any(f.split("=")[0] == name for f in flags.split()):
-        return flags
-    return f"{flags} {flag}".strip()
-
-
 _flags = os.environ.get("XLA_FLAGS", "")
 for _flag in FAST_COMPILE_XLA_FLAGS:
-    _flags = with_flag(_flags, _flag)
+    _flags = with_xla_flag(_flags, _flag)
 os.environ["XLA_FLAGS"] = _flags
-
-from wheelleg_mjx import configure_jax  # noqa: E402
 
 configure_jax()
 

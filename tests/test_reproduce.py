@@ -46,11 +46,10 @@ def _mirror_pairs(usage: list[int]) -> list[int]:
     straight track β is 0 up to rounding at the home pose, so which action of a mirror pair
     the robot takes there depends on how XLA compiled the program (the stacked one or the
     single one); its update in the symmetric frame is the same, as the weights show."""
-    pairs = sorted({min(a, m) for a, m in enumerate(symmetry.ACTION_MIRROR)})
-    return [
-        sum(usage[a] for a in range(len(usage)) if min(a, symmetry.ACTION_MIRROR[a]) == p)
-        for p in pairs
-    ]
+    together = [0] * len(usage)
+    for a, n in enumerate(usage):
+        together[min(a, symmetry.ACTION_MIRROR[a])] += n
+    return together
 
 
 def test_each_run_is_the_single_trainer_run(reproduction, tmp_path):

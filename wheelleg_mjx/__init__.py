@@ -1,6 +1,15 @@
 """wheelleg_mjx: massively parallel obstacle-negotiation learning for a wheel-on-leg robot."""
 
 
+def with_xla_flag(flags: str, flag: str) -> str:
+    """``XLA_FLAGS`` string ``flags`` with ``flag`` (``--name=value``) added, unless ``flags``
+    set that option already (the caller's choice stands)."""
+    name = flag.split("=")[0]
+    if any(f.split("=")[0] == name for f in flags.split()):
+        return flags
+    return f"{flags} {flag}".strip()
+
+
 def configure_jax() -> None:
     """Set the process-wide JAX options the package is written for; call it before compiling.
 
