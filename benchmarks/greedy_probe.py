@@ -15,7 +15,8 @@ does nothing, and the next draw moves on.
 
 ``--trace YAW`` (and ``--mirror``): one greedy trial on the training track, one line per
 decision: x, the filtered eq. (1) forces, β, the seven Q-values in the symmetric frame of
-eq. (7) and the action taken, to read where a greedy policy loops.
+eq. (7), the action taken and the eq. (4) reward it earned over its period, to read where a
+greedy policy loops and what the loop is worth.
 
 ``--floor F`` (with ``--margin``'s run): the paper's 14 cases with every NRBF weight below F
 raised to F, a diagnostic of the weights that eq. (9) pushes below any return eq. (4) allows.
@@ -136,7 +137,7 @@ def trace(run: pathlib.Path, yaw: float, mirror: bool) -> None:
         action = greedy(info, robot)
         if info is not None and greedy.learning:
             q = policy.q_values(info.fx, info.beta)
-            rows.append((float(robot.d.qpos[0]), info.fx, info.beta, q, action))
+            rows.append((float(robot.d.qpos[0]), info.fx, info.beta, q, action, info.reward))
         return action
 
     r = EV.Evaluator(cfg).run(traced, EV.Case.of("training", 0, yaw=yaw, mirror=mirror))
@@ -146,12 +147,15 @@ def trace(run: pathlib.Path, yaw: float, mirror: bool) -> None:
     )
     print(
         "x (m)  | f_x FL, FR, RL, RR (N)      | β (rad) "
-        "| Q, symmetric frame (10⁻³ m²/s²)       | action"
+        "| Q, symmetric frame (10⁻³ m²/s²)       | action | its R (10⁻³ m²/s²)"
     )
-    for x, fx, beta, q, a in rows:
+    # The reward a decision reports is eq. (4) over the period that just ended: the previous
+    # decision's action earned it.
+    earned = [f"{r[5] * 1e3:7.2f}" for r in rows[1:]] + ["      -"]
+    for (x, fx, beta, q, a, _), rew in zip(rows, earned):
         fxs = " ".join(f"{f:6.1f}" for f in fx)
         qs = " ".join(f"{v * 1e3:6.1f}" for v in q)
-        print(f"{x:6.3f} | {fxs} | {beta:+.3f}  | {qs} | {a}")
+        print(f"{x:6.3f} | {fxs} | {beta:+.3f}  | {qs} | {a}      | {rew}")
 
 
 def margin_row(run: pathlib.Path, margin: float, hold: int, floor: float | None = None) -> dict:
