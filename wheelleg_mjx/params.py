@@ -435,8 +435,7 @@ class LearnerParams:
     initial_q: str = param(
         "flat",
         "-",
-        "calibrated (C6, docs/calibration.md; the paper does not give the initial weights), with "
-        "the serial trainer whose step stayed at yaw 0: to be measured again. "
+        "calibrated (C6, docs/calibration.md; the paper does not give the initial weights). "
         "'flat': each action starts at its return on flat ground, R/(1 − γ) with R of eq. (4) "
         "at its own V_d (the full V_d for action 1, the slowed one for actions 2-7): the "
         "regular mode is preferred wherever nothing was learned, and a crossing action is "
@@ -447,14 +446,17 @@ class LearnerParams:
         "with the serial learner (C MuJoCo, eq. (6) "
         "at t = 0.01, 500 trials of 40 s; docs/calibration.md), both with failure_value 0, "
         "seeds 0-3: the greedy policies crossed 42 of the paper's 56 cases with 'flat', 24 "
-        "with 'zero' (benchmarks/results/serial-cpu-2026-12-17/)",
+        "with 'zero' (benchmarks/results/serial-cpu-2026-12-17/), with the trainer whose step "
+        "stayed at yaw 0. Measured again 2026-12-22 with the corrected trainer (seeds 0 and 1, "
+        "failure_value −0.3): 'regular' succeeded in training 269 times against 97 and its "
+        "greedy policies crossed 15 against 20 of the paper's 28 cases, 18 against 35 of 64 "
+        "track yaws × sides",
         "initial NRBF weights",
     )
     failure_value: float = param(
         -0.3,
         "m²/s²",
-        "calibrated (C6, docs/calibration.md, with the serial trainer whose step stayed at yaw 0: "
-        "to be measured again; eq. (5) does not say what a trial that ends by "
+        "calibrated (C6, docs/calibration.md; eq. (5) does not say what a trial that ends by "
         "failure, the CoM 0.5 m sideways or tipped over, is worth after its last transition). "
         "−0.3 is minus the return of driving on at full speed, 0.3²/(1 − γ) = 0.09/0.3: a "
         "failure costs what the rest of the trial would have earned. 0 ends the returns there, "
@@ -463,7 +465,10 @@ class LearnerParams:
         "2026-12-17 with the serial learner (as for initial_q; initial_q flat, eight seeds): C6 "
         "does not separate the two (greedy policies crossing 82 against 79 of 112 cases), but "
         "with −0.3 training succeeds more (median 105.5 against 94 of 500 trials) and leaves "
-        "the corridor half as often (median 9 against 17.5 of the last 100 trials)",
+        "the corridor half as often (median 9 against 17.5 of the last 100 trials), with the "
+        "trainer whose step stayed at yaw 0. Measured again 2026-12-22 with the corrected "
+        "trainer (seeds 0 and 1): with 0, 149 against 97 training successes, greedy policies "
+        "crossing 16 against 20 of 28 cases and 24 against 35 of 64 track yaws × sides",
         "V(s') in the TD target of eq. (5) when a trial ends by failure",
     )
     batch_update: str = param(
