@@ -371,7 +371,9 @@ class LearnerParams:
         "Measured 2026-12-18 with the serial learner whose step stayed at yaw 0 (C MuJoCo, 500 "
         "trials of 40 s, seeds 0-4 "
         "paired with the defaults): at 0.99, 960 against 553 training successes, and greedy "
-        "policies crossing 40 against 48 of the paper's 70 cases (docs/calibration.md)",
+        "policies crossing 40 against 48 of the paper's 70 cases (docs/calibration.md); with the "
+        "corrected trainer at 0.997 (t = 0.0022 by trial 500), seeds 0-1, 245 against 97 "
+        "training successes and 15 against 20 of 28 cases, 13 against 35 of 64 track yaws",
         "factor on t of eq. (6) after every completed trial",
     )
     force_scale: float = param(
