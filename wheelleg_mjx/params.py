@@ -494,7 +494,10 @@ class LearnerParams:
         "option beyond the paper (persistent exploration): while training, each action drawn "
         "from eq. (6) is kept for this many decisions before the next draw. The update of eq. "
         "(5) still runs at every decision, so Q keeps its one-decision meaning, and the greedy "
-        "policy (evaluation, t = 0) is unaffected",
+        "policy (evaluation, t = 0) is unaffected. Measured 2026-12-22 with the serial learner "
+        "(C MuJoCo, seeds 0-1 paired, 500 trials of 40 s): at 2, 131 against 97 training "
+        "successes and greedy policies crossing 10 against 20 of the paper's 28 cases "
+        "(docs/calibration.md, 'The corrected trainer')",
         "decisions an exploratory draw of eq. (6) is held",
     )
     trace_lambda: float = param(
