@@ -357,7 +357,9 @@ class LearnerParams:
         "and 1 paired, greedy trials of 60 s), t = 0.002 succeeded 3.3 times as often in "
         "training (317 against 97 trials) and its greedy policies crossed fewer of the paper's "
         "cases (14 against 20 of 28) and track yaws (31 against 35 of 64), as it had with the "
-        "trainer whose step stayed at yaw 0 (seeds 0, 1, 2, 4: 33 against 40 of 56 cases): "
+        "trainer whose step stayed at yaw 0 (seeds 0, 1, 2, 4: 33 against 40 of 56 cases); "
+        "seeds 2 and 3 with the corrected trainer (2026-12-22): 14 against 22 of 28 cases, 10 "
+        "against 45 of 64 yaws: "
         "docs/calibration.md, 'The corrected trainer' and 'The temperature'",
         "t, Boltzmann temperature of eq. (6)",
     )
