@@ -384,7 +384,8 @@ class LearnerParams:
         "assumed from measured distributions: `python -m wheelleg_mjx.calibrate` (6 random-action "
         "trials) gave 95th percentiles of |s| of 14, 16 and 36 N (f2−f4: the thin block), "
         "rounded up. Finer grids, measured with the serial learner (C MuJoCo, seeds 0 and 1, "
-        "500 trials of 40 s): 20 N (2026-12-18) and 25 N (2026-12-22, ν scaled with it) "
+        "500 trials of 40 s): 20 N (2026-12-18, the trainer whose step stayed at yaw 0) and "
+        "25 N (2026-12-22, the corrected trainer, ν scaled with it) "
         "succeeded 0-1 times in 326-361 training trials, where 40 N succeeds 8-27 times in "
         "its first 345 (docs/decisions.md)",
         "half-width of the NRBF grid in each force dimension",
