@@ -151,8 +151,8 @@ def trace(run: pathlib.Path, yaw: float, mirror: bool) -> None:
     )
     # The reward a decision reports is eq. (4) over the period that just ended: the previous
     # decision's action earned it.
-    earned = [f"{r[5] * 1e3:7.2f}" for r in rows[1:]] + ["      -"]
-    for (x, fx, beta, q, a, _), rew in zip(rows, earned):
+    earned = [f"{r[5] * 1e3:7.2f}" for r in rows[1:]] + ["      -"] * bool(rows)
+    for (x, fx, beta, q, a, _), rew in zip(rows, earned, strict=True):
         fxs = " ".join(f"{f:6.1f}" for f in fx)
         qs = " ".join(f"{v * 1e3:6.1f}" for v in q)
         print(f"{x:6.3f} | {fxs} | {beta:+.3f}  | {qs} | {a}      | {rew}")
