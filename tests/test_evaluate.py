@@ -210,6 +210,24 @@ def test_rule_crosses_the_training_track_at_yaw_7_5():
     assert r["end"]["x_m"] == pytest.approx(r["distance_m"])  # the robot starts at x = 0
 
 
+def test_memoryless_rule_forgets_the_rear_wheel_it_was_freeing():
+    """The rule keeps freeing a rear wheel while it is still held (f_x below −THRESHOLD/2);
+    without its memory it sees only the forces now, where RR's −3 N is not held."""
+    from wheelleg_mjx import controller as ctl
+    from wheelleg_mjx import experiments as X
+    from wheelleg_mjx.serial import StepInfo
+
+    held = StepInfo(0.0, np.array([0.0, 0.0, 0.0, -10.0]), 0.0)
+    half_way = StepInfo(0.0, np.array([0.0, 0.0, 0.0, -3.0]), 0.0)
+    assert X.THRESHOLD / 2 < 3.0 < X.THRESHOLD
+    for memory, then in ((True, ctl.FREE_RR), (False, ctl.ADVANCE)):
+        rule = ev.baseline("rule" if memory else "memoryless")(0)
+        assert rule(None, None) == ctl.ADVANCE
+        assert rule(held, None) == ctl.FREE_RR
+        assert rule(half_way, None) == then
+        assert rule(None, None) == ctl.ADVANCE and rule(half_way, None) == ctl.ADVANCE
+
+
 def _probe_actions(evaluator, controller) -> list[int]:
     """Physical actions of ``controller`` on the training track at yaw 0 (25 s)."""
     seen: list[int] = []

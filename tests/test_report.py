@@ -3,6 +3,7 @@ serial reproduction gives the numbers put in it, bad input is one line and exit 
 
 from __future__ import annotations
 
+import gzip
 import json
 import pathlib
 import subprocess
@@ -98,6 +99,16 @@ def test_report_of_a_serial_reproduction(serial_reproduction):
     assert not any("all four" in line for line in lines if line.startswith("| training track"))
 
 
+def test_gzipped_trials_read_as_the_plain_file(serial_reproduction):
+    """Committed results may keep trials.jsonl gzipped: the report is the same."""
+    before = report.markdown([str(serial_reproduction)])
+    for seed in (0, 1):
+        plain = serial_reproduction / f"seed-{seed}" / "trials.jsonl"
+        plain.with_name("trials.jsonl.gz").write_bytes(gzip.compress(plain.read_bytes()))
+        plain.unlink()
+    assert report.markdown([str(serial_reproduction)]) == before
+
+
 def test_check_and_update_a_markdown_file(serial_reproduction, tmp_path, capsys):
     doc = tmp_path / "doc.md"
     name = serial_reproduction.name  # relative to the root: no pyproject.toml above tmp_path
@@ -161,6 +172,12 @@ def _damaged(tmp_path: pathlib.Path, what: str) -> list[str]:
         (folder / "seed-0").mkdir()
         (folder / "seed-0" / "trials.jsonl").write_text("{not json\n")
         return [str(folder)]
+    if what == "gzip":
+        runs = [{"temperature": 0.01, "seed": 0}]
+        (folder / "results.json").write_text(json.dumps({"runs": runs, "rounds": []}))
+        (folder / "seed-0").mkdir()
+        (folder / "seed-0" / "trials.jsonl.gz").write_bytes(b"not gzip")
+        return [str(folder)]
     if what == "no-block":
         (folder / "doc.md").write_text("# nothing generated here\n")
         return ["--check", str(folder / "doc.md")]
@@ -169,7 +186,9 @@ def _damaged(tmp_path: pathlib.Path, what: str) -> list[str]:
     return []  # nothing at all
 
 
-@pytest.mark.parametrize("what", ["missing", "json", "rows", "trials", "no-block", "both", "none"])
+@pytest.mark.parametrize(
+    "what", ["missing", "json", "rows", "trials", "gzip", "no-block", "both", "none"]
+)
 def test_bad_input_is_one_line_and_exit_2(what, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         report.main(_damaged(tmp_path, what))

@@ -49,7 +49,7 @@ from wheelleg_mjx.policy import POLICY_FILENAME, Policy, load_policy
 from wheelleg_mjx.serial import SerialRobot, StepInfo
 
 SCENES = ("training", "cylinder", "beams", "step")  # the scenes with an obstacle to cross
-BASELINES = ("regular", "random", "rule")
+BASELINES = ("regular", "random", "rule", "memoryless")
 PAPER_YAWS = (0.0, 7.5, 15.0)  # deg: the training track's step, over its training range
 PAPER_ANGLES = (10.0, 20.0, 30.0)  # deg: the cylinder's approach angles (paper V)
 N_ACTIONS = len(ctl.ACTION_NAMES)
@@ -147,13 +147,15 @@ class Greedy:
 
 
 def baseline(name: str) -> Callable[[int], Controller]:
-    """A factory ``seed -> controller`` of the named baseline (regular, random, rule)."""
+    """A factory ``seed -> controller`` of the named baseline (regular, random, rule,
+    memoryless)."""
     from wheelleg_mjx.experiments import ForceRule
 
     factories: dict[str, Callable[[int], Controller]] = {
         "regular": lambda seed: regular,
         "random": RandomPolicy,
         "rule": lambda seed: ForceRule(),
+        "memoryless": lambda seed: ForceRule(memory=False),
     }
     if name not in factories:
         raise ValueError(f"unknown policy {name!r}; choose one of {', '.join(factories)}")
@@ -436,7 +438,7 @@ def _mjx_trials(config: E.EnvConfig, key_spec: Any):
             key_spec, wheels, config.robot, xp=jnp, yaw=yaw if training else None
         ).astype(jnp.int32)
 
-    regular_id, random_id, rule_id, _ = range(len(KINDS))
+    regular_id, random_id, rule_id, memoryless_id, _ = range(len(KINDS))
 
     def act(k, kinds, keys, states, rear, weights, grid):
         """Every robot's action under its own policy kind (all computed, one selected)."""
@@ -445,6 +447,8 @@ def _mjx_trials(config: E.EnvConfig, key_spec: Any):
         def one(kind, key, f, bt, learning, r, w):
             rand = jax.random.randint(jax.random.fold_in(key, k), (), 0, N_ACTIONS)
             # ForceRule: action 1 at the first decision, then force_rule with its memory
+            # the memoryless rule: the same with NO_REAR at every decision
+            r = jnp.where((k == 0) | (kind == memoryless_id), NO_REAR, r)
             rule, new_r = force_rule(f, bt, r, xp=jnp)
             rule = jnp.where(k == 0, ctl.ADVANCE, rule)
             new_r = jnp.where(k == 0, NO_REAR, new_r)
@@ -452,11 +456,15 @@ def _mjx_trials(config: E.EnvConfig, key_spec: Any):
                 lp, grid, w, f[None], bt[None], learning[None], key, jnp.float32(0.0)
             )
             a = jnp.select(
-                [kind == regular_id, kind == random_id, kind == rule_id],
+                [
+                    kind == regular_id,
+                    kind == random_id,
+                    (kind == rule_id) | (kind == memoryless_id),
+                ],
                 [ctl.ADVANCE, rand, rule],
                 greedy[0],
             )
-            return a.astype(jnp.int32), jnp.where(kind == rule_id, new_r, r)
+            return a.astype(jnp.int32), jnp.where(kind == rule_id, new_r, NO_REAR)
 
         return jax.vmap(one)(kinds, keys, fx, beta, states.learning, rear, weights)
 
@@ -613,7 +621,7 @@ def _finite(text: str) -> float:
 
 
 def add_policy_flags(p: argparse.ArgumentParser) -> None:
-    """``--run DIR`` or ``--policy regular|random|rule`` (one of them)."""
+    """``--run DIR`` or ``--policy regular|random|rule|memoryless`` (one of them)."""
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument(
         "--run",
@@ -626,7 +634,8 @@ def add_policy_flags(p: argparse.ArgumentParser) -> None:
         "--policy",
         choices=BASELINES,
         help="a baseline: regular (always action 1), random (uniform over the seven), rule "
-        "(the hand-written eq. (1) rule of wheelleg_mjx.experiments)",
+        "(the hand-written eq. (1) rule of wheelleg_mjx.experiments), memoryless (the same "
+        "rule without its memory: a function of the eq. (7) state alone, as a learned policy is)",
     )
 
 

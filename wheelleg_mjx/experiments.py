@@ -78,14 +78,22 @@ def force_rule(fx: Any, beta: Any, memory: Any, xp=np) -> tuple[Any, Any]:
 
 
 class ForceRule:
-    """:func:`force_rule` as a policy for :func:`run_experiment`: action 0 at the first decision."""
+    """:func:`force_rule` as a policy for :func:`run_experiment`: action 0 at the first decision.
 
-    def __init__(self):
+    ``memory=False`` is the rule without its memory (``NO_REAR`` at every decision): a function
+    of the filtered eq. (7) forces and β alone, the kind of policy eq. (3) can express. What it
+    crosses is a lower bound on what a policy of the learner's state can cross
+    (docs/calibration.md, C7).
+    """
+
+    def __init__(self, memory: bool = True):
+        self.memory = memory
         self.rear = NO_REAR
 
     def __call__(self, info: StepInfo | None, robot: SerialRobot) -> int:
-        if info is None:
+        if info is None or not self.memory:
             self.rear = NO_REAR
+        if info is None:
             return ctl.ADVANCE
         action, self.rear = force_rule(info.fx, info.beta, self.rear)
         self.rear = int(self.rear)

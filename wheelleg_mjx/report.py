@@ -38,6 +38,7 @@ them; files without a block are passed over, but one of the files must have one.
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import pathlib
 import re
@@ -122,16 +123,25 @@ def run_folder(
 
 
 def _trials(folder: pathlib.Path | None) -> list[dict[str, Any]]:
-    """The training trials of a run folder's trials.jsonl ([] if it has none)."""
-    if folder is None or not (folder / TRIALS_FILE).is_file():
+    """The training trials of a run folder's trials.jsonl, or of its gzipped copy
+    trials.jsonl.gz (as some committed results keep it; [] if it has neither)."""
+    if folder is None:
         return []
     file = folder / TRIALS_FILE
+    packed = folder / f"{TRIALS_FILE}.gz"
+    if not file.is_file() and not packed.is_file():
+        return []
     try:
-        rows = [json.loads(line) for line in file.read_text().splitlines() if line.strip()]
+        if file.is_file():
+            text = file.read_text()
+        else:
+            file = packed
+            text = gzip.decompress(packed.read_bytes()).decode()
+        rows = [json.loads(line) for line in text.splitlines() if line.strip()]
         for row in rows:
             if "outcome" not in row or not isinstance(row.get("stage", {}), dict):
                 raise ValueError("a line without an outcome, or with a stage that is no object")
-    except (ValueError, KeyError, TypeError, AttributeError) as e:
+    except (ValueError, KeyError, TypeError, AttributeError, OSError, EOFError) as e:
         raise ReportError(f"{file}: unreadable ({type(e).__name__}: {e})") from None
     return rows
 
