@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 
 import numpy as np
@@ -10,6 +11,7 @@ from test_train import load_script
 
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
+from wheelleg_mjx import evaluate as ev
 from wheelleg_mjx.model import load_scene, scenes
 from wheelleg_mjx.serial import SerialRobot
 
@@ -47,3 +49,21 @@ def test_c3_rear_stall_first_effect_of_the_crossing_action(bot):
     stall = lambda: HOLD.stall_rear(bot, top)  # noqa: E731
     np.testing.assert_allclose(_first_two(bot, stall, ctl.FREE_RR), [0.0, 3.5e-3], atol=0.3e-3)
     assert _first_two(bot, stall, ctl.ADVANCE).max() < 0.2e-3
+
+
+@pytest.mark.parametrize("force_filter, crosses", [(0.05, False), (0.15, True)])
+def test_c7_a_policy_of_the_state_alone_crosses_with_a_slower_force_filter(force_filter, crosses):
+    """C7's measurement (docs/calibration.md): the hand rule without its memory, a policy of
+    the eq. (7) state as the learner's are, is still at the step after 30 s at yaw 4° with
+    the default force filter (0.05 s; it leaves the corridor there later), and crosses in
+    about 20 s with 0.15 s."""
+    lp = dataclasses.replace(CONFIG.learner, force_filter=force_filter, max_trial_time=30.0)
+    (r,) = ev.evaluate(
+        ev.baseline("memoryless"),
+        [ev.Case.of("training", yaw=4.0)],
+        config=dataclasses.replace(CONFIG, learner=lp),
+    )
+    assert r["success"] == crosses, r
+    assert r["stage"]["index"] >= 3, r  # it reached the step
+    if crosses:
+        assert r["time_s"] < 25.0, r
