@@ -1,7 +1,7 @@
 """Greedy evaluation of serial run folders and the Markdown table of docs/calibration.md.
 
 For each run folder (``python -m wheelleg_mjx.serial --out DIR``: ``policy.npz`` and
-``trials.jsonl``) it evaluates the greedy policy in C MuJoCo, unless the folder already holds
+``trials.jsonl``, or ``trials.jsonl.gz`` as committed results keep it) it evaluates the greedy policy in C MuJoCo, unless the folder already holds
 ``greedy.jsonl``: the paper's 14 cases and the training track at 16 evenly spaced yaws in
 [0°, 15°] on both sides, 60 s trials, and the share of action 1 among the decisions taken with
 no wheel touching an obstacle (a contact closer than 1 mm). Each case is one line of
@@ -20,7 +20,7 @@ import sys
 
 import numpy as np
 
-from wheelleg_mjx import configure_jax
+from wheelleg_mjx import configure_jax, report
 from wheelleg_mjx import evaluate as EV
 from wheelleg_mjx.cli import Parser
 from wheelleg_mjx.policy import load_policy
@@ -70,7 +70,7 @@ def evaluate_run(run: pathlib.Path, seconds: float = 60.0) -> None:
 
 
 def row(label: str, run: pathlib.Path) -> str:
-    trials = [json.loads(line) for line in open(run / "trials.jsonl")]
+    trials = report.read_trials(run)
     greedy = [json.loads(line) for line in open(run / GREEDY) if line.strip()]
     last = trials[-100:]
 
@@ -113,8 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         groups.append((label, [pathlib.Path(r) for r in runs]))
     for _, runs in groups:
         for run in runs:
-            if not (run / "policy.npz").is_file() or not (run / "trials.jsonl").is_file():
-                p.error(f"{run}: no policy.npz and trials.jsonl (a serial --out folder)")
+            if not (run / "policy.npz").is_file() or not report.read_trials(run):
+                p.error(f"{run}: no policy.npz and trials.jsonl(.gz) (a serial --out folder)")
             if not (run / GREEDY).is_file():
                 if not args.evaluate:
                     p.error(f"{run}: no {GREEDY}; pass --evaluate to make it")

@@ -122,7 +122,7 @@ def run_folder(
     return None
 
 
-def _trials(folder: pathlib.Path | None) -> list[dict[str, Any]]:
+def read_trials(folder: pathlib.Path | None) -> list[dict[str, Any]]:
     """The training trials of a run folder's trials.jsonl, or of its gzipped copy
     trials.jsonl.gz (as some committed results keep it; [] if it has neither)."""
     if folder is None:
@@ -176,7 +176,7 @@ def run_rows(folder: pathlib.Path, results: dict[str, Any]) -> list[dict[str, An
         train = [rnd["per_run"][i] for rnd in results.get("chunks", [])]
         train = [r for r in train if r is not None and r.get("kind", "train") == "train"]
         cases = paper[i] if paper is not None else None
-        trials = _trials(run_folder(folder, run, results["runs"]))
+        trials = read_trials(run_folder(folder, run, results["runs"]))
         try:
             row = {
                 **run,
