@@ -536,7 +536,7 @@ class LearnerParams:
         "assumed, removes the SEA's oscillation, keeps the 300 ms decisions current. Not "
         "calibrated: C7 (docs/calibration.md) asks that a policy of the eq. (7) state alone "
         "cross the track, and the hand rule without its memory (`evaluate --policy "
-        "memoryless`) crosses 12 of its 16 yaws × 2 sides with 0.05 s, 22 with 0.1 s, 28 "
+        "memoryless`) crosses the track at 12 of 16 yaws × 2 sides with 0.05 s, 22 with 0.1 s, 28 "
         "with 0.15 s, 27 with 0.2 and 0.3 s (the rule with its memory: 32 with 0.05 and "
         "0.15 s; C MuJoCo, 2026-12-22), but C6 does not prefer 0.15 s: with the serial "
         "learner (C MuJoCo, seeds 0-7 paired, 500 trials of 40 s) it succeeded in training "
