@@ -1,12 +1,12 @@
 """Greedy evaluation of serial run folders and the Markdown table of docs/calibration.md.
 
 For each run folder (``python -m wheelleg_mjx.serial --out DIR``: ``policy.npz`` and
-``trials.jsonl``, or ``trials.jsonl.gz`` as committed results keep it) it evaluates the greedy policy in C MuJoCo, unless the folder already holds
-``greedy.jsonl``: the paper's 14 cases and the training track at 16 evenly spaced yaws in
-[0°, 15°] on both sides, 60 s trials, and the share of action 1 among the decisions taken with
-no wheel touching an obstacle (a contact closer than 1 mm). Each case is one line of
-``greedy.jsonl`` (``evaluate --json``'s object, with ``set`` and the two counts). Then it prints
-one table row per run::
+``trials.jsonl``, or ``trials.jsonl.gz`` as committed results keep it) it evaluates the greedy
+policy in C MuJoCo, unless the folder already holds ``greedy.jsonl``: the paper's 14 cases and
+the training track at 16 evenly spaced yaws in [0°, 15°] on both sides, 60 s trials, and the
+share of action 1 among the decisions taken with no wheel touching an obstacle (a contact
+closer than 1 mm). Each case is one line of ``greedy.jsonl`` (``evaluate --json``'s object,
+with ``set`` and the two counts). Then it prints one table row per run::
 
     python benchmarks/greedy_table.py [--evaluate] --runs "t = 0.002" RUN... [--runs NAME RUN...]
 """
