@@ -473,7 +473,8 @@ class LearnerParams:
         "the corridor half as often (median 9 against 17.5 of the last 100 trials), with the "
         "trainer whose step stayed at yaw 0. Measured again 2026-12-22 with the corrected "
         "trainer (seeds 0 and 1): with 0, 149 against 97 training successes, greedy policies "
-        "crossing 16 against 20 of 28 cases and 24 against 35 of 64 track yaws × sides",
+        "crossing 16 against 20 of 28 cases and 24 against 35 of 64 track yaws × sides; seeds "
+        "2 and 3 as well: 141 against 149, 15 against 22 of 28 cases, 20 against 45 of 64",
         "V(s') in the TD target of eq. (5) when a trial ends by failure",
     )
     batch_update: str = param(
