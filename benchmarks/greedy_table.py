@@ -113,7 +113,11 @@ def main(argv: list[str] | None = None) -> int:
         groups.append((label, [pathlib.Path(r) for r in runs]))
     for _, runs in groups:
         for run in runs:
-            if not (run / "policy.npz").is_file() or not report.read_trials(run):
+            try:
+                trials = report.read_trials(run)
+            except report.ReportError as e:
+                p.error(str(e))
+            if not (run / "policy.npz").is_file() or not trials:
                 p.error(f"{run}: no policy.npz and trials.jsonl(.gz) (a serial --out folder)")
             if not (run / GREEDY).is_file():
                 if not args.evaluate:

@@ -446,9 +446,8 @@ def _mjx_trials(config: E.EnvConfig, key_spec: Any):
 
         def one(kind, key, f, bt, learning, r, w):
             rand = jax.random.randint(jax.random.fold_in(key, k), (), 0, N_ACTIONS)
-            # ForceRule: action 1 at the first decision, then force_rule with its memory
-            # the memoryless rule: the same with NO_REAR at every decision
-            r = jnp.where((k == 0) | (kind == memoryless_id), NO_REAR, r)
+            # ForceRule: action 1 at the first decision, then force_rule with its memory; the
+            # memoryless rule is the same, its memory never kept (r stays NO_REAR, below)
             rule, new_r = force_rule(f, bt, r, xp=jnp)
             rule = jnp.where(k == 0, ctl.ADVANCE, rule)
             new_r = jnp.where(k == 0, NO_REAR, new_r)

@@ -91,12 +91,11 @@ class ForceRule:
         self.rear = NO_REAR
 
     def __call__(self, info: StepInfo | None, robot: SerialRobot) -> int:
-        if info is None or not self.memory:
-            self.rear = NO_REAR
         if info is None:
+            self.rear = NO_REAR
             return ctl.ADVANCE
-        action, self.rear = force_rule(info.fx, info.beta, self.rear)
-        self.rear = int(self.rear)
+        action, rear = force_rule(info.fx, info.beta, self.rear)
+        self.rear = int(rear) if self.memory else NO_REAR
         return int(action)
 
 
