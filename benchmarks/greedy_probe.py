@@ -52,9 +52,10 @@ from wheelleg_mjx.policy import Policy, load_policy
 YAWS = np.linspace(0.0, 15.0, 16)
 
 
-def config(seconds: float = 60.0) -> EV.E.EnvConfig:
-    c = EV.E.EnvConfig()
-    return dataclasses.replace(c, learner=dataclasses.replace(c.learner, max_trial_time=seconds))
+def config(run: pathlib.Path, seconds: float = 60.0) -> EV.E.EnvConfig:
+    """The environment ``run`` trained in (its force filter, grid and ν), with greedy trials
+    of ``seconds``."""
+    return EV.evaluation_config(EV.trained_env(run), seconds)
 
 
 class Sticky(EV.Greedy):
@@ -105,7 +106,7 @@ class Frozen(EV.Greedy):
 
 
 def frozen_row(run: pathlib.Path, temperature: float, repeats: int) -> dict:
-    cfg, policy = config(), load_policy(run)
+    cfg, policy = config(run), load_policy(run)
     ev = EV.Evaluator(cfg)
     outcomes = [
         [
@@ -129,7 +130,7 @@ def frozen_row(run: pathlib.Path, temperature: float, repeats: int) -> dict:
 
 
 def trace(run: pathlib.Path, yaw: float, mirror: bool) -> None:
-    cfg, policy = config(), load_policy(run)
+    cfg, policy = config(run), load_policy(run)
     greedy = EV.Greedy(policy, cfg.learner.start_speed)
     rows = []
 
@@ -159,7 +160,7 @@ def trace(run: pathlib.Path, yaw: float, mirror: bool) -> None:
 
 
 def margin_row(run: pathlib.Path, margin: float, hold: int, floor: float | None = None) -> dict:
-    cfg, policy = config(), load_policy(run)
+    cfg, policy = config(run), load_policy(run)
     if floor is not None:
         policy = dataclasses.replace(policy, weights=np.maximum(policy.weights, floor))
     ev, cases = EV.Evaluator(cfg), EV.paper_suite()
@@ -175,7 +176,7 @@ def margin_row(run: pathlib.Path, margin: float, hold: int, floor: float | None 
 
 
 def paths_row(run: pathlib.Path) -> dict:
-    cfg, policy = config(), load_policy(run)
+    cfg, policy = config(run), load_policy(run)
     trainer = serial.SerialTrainer(cfg)
     trainer.weights = jnp.asarray(policy.weights, jnp.float32)
     ev = EV.Evaluator(cfg)

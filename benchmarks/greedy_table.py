@@ -13,7 +13,6 @@ with ``set`` and the two counts). Then it prints one table row per run::
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import pathlib
 import sys
@@ -37,10 +36,7 @@ def cases() -> list[tuple[str, EV.Case]]:
 
 def evaluate_run(run: pathlib.Path, seconds: float = 60.0) -> None:
     """Write ``run/greedy.jsonl``, one line per case, as it goes."""
-    config = EV.E.EnvConfig()
-    config = dataclasses.replace(
-        config, learner=dataclasses.replace(config.learner, max_trial_time=seconds)
-    )
+    config = EV.evaluation_config(EV.trained_env(run), seconds)  # the run's own state
     policy = load_policy(run)
     ev = EV.Evaluator(config)
     with open(run / GREEDY, "w") as f:

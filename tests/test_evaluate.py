@@ -335,6 +335,26 @@ def test_checkpoint_policy_is_the_saved_weights(tiny_runs):
     np.testing.assert_allclose(a.weights, npz.weights, rtol=1e-6)
 
 
+def test_scripts_evaluate_a_run_in_the_state_it_trained_on(tmp_path):
+    """benchmarks/greedy_probe.py and greedy_table.py run a policy with its run's config (its
+    force filter, grid scale and ν), not the defaults: a policy of another state is garbage;
+    a folder with a policy.npz only gets the defaults."""
+    from test_train import load_script
+
+    root = pathlib.Path(__file__).parent.parent
+    probe = load_script(root / "benchmarks" / "greedy_probe.py")
+    cfg = T.TrainConfig()
+    lp = dataclasses.replace(cfg.env.learner, force_filter=0.15, force_scale=25.0, nu=50.0)
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, learner=lp))
+    (tmp_path / T.CONFIG_FILE).write_text(json.dumps(cfg.to_json()))
+    env = probe.config(tmp_path, 30.0)
+    assert (env.learner.force_filter, env.learner.force_scale, env.learner.nu) == (0.15, 25, 50)
+    assert env.learner.max_trial_time == 30.0
+    assert ev.trained_env(tmp_path) == cfg.env
+    (tmp_path / T.CONFIG_FILE).unlink()
+    assert ev.trained_env(tmp_path) == E.EnvConfig()
+
+
 def test_cli_json_has_every_field_for_a_run_and_the_baselines(tiny_runs, capsys):
     """A tiny run (policy.npz, then checkpoints only) and the baselines on two scenes."""
     policies = [

@@ -184,6 +184,16 @@ def run_config(run: pathlib.Path) -> E.EnvConfig:
     raise UsageError(f"--run {run}: no {T.CONFIG_FILE} (train) or {R.RESULTS_FILE} (reproduce)")
 
 
+def trained_env(run: pathlib.Path) -> E.EnvConfig:
+    """The environment to evaluate ``run``'s policy in: :func:`run_config`, or the defaults
+    for a folder holding only a policy.npz (``serial --out`` of an old version keeps no
+    config). A policy is only meaningful in the state it was trained on (the force filter,
+    the grid's scale and ν are in the config), so every evaluation of a run starts here."""
+    if not any((run / f).is_file() for f in ("config.json", "results.json")):
+        return E.EnvConfig()
+    return run_config(run)
+
+
 def checkpoint_steps(run: pathlib.Path) -> list[int]:
     """The chunks at which ``run`` saved a checkpoint, oldest first."""
     from wheelleg_mjx import train as T
@@ -679,10 +689,7 @@ def controller_from_flags(
     """The controller factory, the environment config and a name, from the policy flags."""
     if args.run is not None:
         policy = run_policy(args.run)
-        # A folder holding only a policy.npz (serial --out) keeps no config: the defaults,
-        # changed by --set, are used.
-        only_policy = not any((args.run / f).is_file() for f in ("config.json", "results.json"))
-        config = E.EnvConfig() if only_policy else run_config(args.run)
+        config = trained_env(args.run)
         start = config.learner.start_speed
         return (lambda seed: Greedy(policy, start)), config, f"learned ({args.run})"
     return baseline(args.policy), E.EnvConfig(), args.policy
