@@ -269,3 +269,7 @@ def test_learning_curve_by_hand(tmp_path):
     png = tmp_path / R.CURVE_FILE
     assert R.plot_learning_curve(results, png)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # runs whose folders recorded no chunk (no metrics.jsonl): nothing drawn, no error
+    empty = tmp_path / "empty.png"
+    assert not R.plot_learning_curve({**results, "chunks": []}, empty)
+    assert not empty.exists()

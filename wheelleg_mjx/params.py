@@ -532,16 +532,20 @@ class LearnerParams:
         "a chassis farther than this is a blow-up",
     )
     force_filter: float = param(
-        0.05,
+        0.15,
         "s",
-        "assumed, removes the SEA's oscillation, keeps the 300 ms decisions current. Not "
-        "calibrated: C7 (docs/calibration.md) asks that a policy of the eq. (7) state alone "
-        "cross the track, and the hand rule without its memory (`evaluate --policy "
-        "memoryless`) crosses the track at 12 of 16 yaws × 2 sides with 0.05 s, 22 with 0.1 s, 28 "
-        "with 0.15 s, 27 with 0.2 and 0.3 s (the rule with its memory: 32 with 0.05 and "
-        "0.15 s; C MuJoCo, 2026-12-22), but C6 does not prefer 0.15 s: with the serial "
-        "learner (C MuJoCo, seeds 0-7 paired, 500 trials of 40 s) it succeeded in training "
-        "far more often and its greedy policies crossed no more (docs/decisions.md)",
+        "calibrated (C7, then C6; docs/calibration.md, 'A policy of the state alone'). C7 asks "
+        "that a policy of the eq. (7) state alone cross the track: the hand rule without its "
+        "memory (`evaluate --policy memoryless`) crosses the training track at 12 of 16 yaws × "
+        "2 sides with 0.05 s (the value before), 22 with 0.1 s, 28 with 0.15 s, 27 with 0.2 and "
+        "0.3 s (C MuJoCo, 2026-12-22). C6, the serial learner (500 trials of 40 s, greedy "
+        "trials of 60 s, 15 seeds paired: 0-7 on this project's 2-core CPU, 16-22 on the "
+        "CPU cores of an H100 host, 2026-12-22): the greedy policies crossed 141 of the "
+        "paper's 210 cases against 133 with 0.05 s and 257 of 480 track yaws × sides against "
+        "210, with 2,203 training successes against 994; 2 of the 15 seeds stopped taking "
+        "action 1 on flat ground (0.05 s: none of these, 1 of seeds 8-15). Half the decision "
+        "period; a first-order filter of 0.05-0.3 s on a force read from spring deflections "
+        "is plausible for this robot (C5)",
         "time constant of the low-pass filter on the eq. (1) forces of the state",
     )
     velocity_filter: float = param(

@@ -273,7 +273,10 @@ def learning_curve(results: dict[str, Any]) -> dict[float, dict[str, np.ndarray]
 
 def plot_learning_curve(results: dict[str, Any], path: pathlib.Path) -> bool:
     """Draw :func:`learning_curve` (and the final greedy success on both mirror sides) as a
-    PNG. False, drawing nothing, when matplotlib is not installed."""
+    PNG. False, drawing nothing, when matplotlib is not installed or no chunk has been
+    recorded (runs whose folders hold no metrics.jsonl)."""
+    if not results["chunks"]:
+        return False
     try:
         import matplotlib
 
