@@ -12,7 +12,12 @@ Q-values differ by less than its temperature does) and counts those that lift a 
 ``--stage rear`` starts instead from the rear wheels stalled: the hand rule
 (:class:`wheelleg_mjx.experiments.ForceRule`) drives until both front wheels are on top of the
 step and a rear wheel is held back, then action 0 for four decisions presses the rear wheels
-against the step; the heights printed are then the rear wheels' (RL, RR).
+against the step; the heights printed are then the rear wheels' (RL, RR). The rule's way to
+that stall depends on the force filter of the state it reads, and the stall with it (with the
+0.15 s default the rule arrives with the front legs pulling, f_x ≈ +15 N, and no action climbs
+from there in 6 decisions, though the rule itself crosses): the probe reads the forces through
+``STALL_FORCE_FILTER`` (0.05 s), the filter C3's measurements were made with, unless ``--set
+learner.force_filter=...`` asks otherwise. The held actions' rewards do not depend on it.
 
     python benchmarks/hold_at_step.py [--yaw DEG] [--stage front|rear] [--decisions N]
                                       [--random K] [--set ...]
@@ -20,6 +25,7 @@ against the step; the heights printed are then the rear wheels' (RL, RR).
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 
 import mujoco
@@ -38,6 +44,7 @@ APPROACH = 7  # decisions of action 0 from the home pose until the front wheels 
 LIFTED = 0.15  # m, a front wheel centre this high is half-way up the 0.15 m step
 RISE = 0.05  # m: a front wheel this much higher than at the stall has started to climb
 REAR_PRESS = 4  # decisions of action 0 that press the rear wheels against the step (--stage rear)
+STALL_FORCE_FILTER = 0.05  # s, the state's force filter on the way to the stall (C3's)
 
 
 def _snapshot(bot: SerialRobot):
@@ -88,6 +95,14 @@ def stall_rear(bot: SerialRobot, top: float):
     return info
 
 
+def probe_config() -> E.EnvConfig:
+    """The defaults, with the state's force filter at :data:`STALL_FORCE_FILTER`."""
+    c = E.EnvConfig()
+    return dataclasses.replace(
+        c, learner=dataclasses.replace(c.learner, force_filter=STALL_FORCE_FILTER)
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     configure_jax()
     p = Parser(prog="benchmarks/hold_at_step.py", description=__doc__.splitlines()[0])
@@ -105,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     add_set_flag(p)
     args = p.parse_args(argv)
     try:
-        config = apply_overrides(E.EnvConfig(), args.set)
+        config = apply_overrides(probe_config(), args.set)
     except ValueError as e:
         p.error(str(e))
     if not 0 <= args.yaw <= 45:

@@ -17,12 +17,13 @@ from wheelleg_mjx.serial import SerialRobot
 
 HOLD = load_script(pathlib.Path(__file__).parent.parent / "benchmarks" / "hold_at_step.py")
 CONFIG = E.EnvConfig()
+PROBE = HOLD.probe_config()  # the stall probe's: the defaults, its way to the stall read as C3's
 
 
 @pytest.fixture(scope="module")
 def bot() -> SerialRobot:
     """The 0.15 m step 0.3 m ahead, as benchmarks/hold_at_step.py builds it."""
-    return SerialRobot(load_scene("step", CONFIG.robot, distance=0.3, yaw=0.0), CONFIG)
+    return SerialRobot(load_scene("step", PROBE.robot, distance=0.3, yaw=0.0), PROBE)
 
 
 def _first_two(bot: SerialRobot, stall, action: int) -> np.ndarray:
@@ -54,9 +55,9 @@ def test_c3_rear_stall_first_effect_of_the_crossing_action(bot):
 @pytest.mark.parametrize("force_filter, crosses", [(0.05, False), (0.15, True)])
 def test_c7_a_policy_of_the_state_alone_crosses_with_a_slower_force_filter(force_filter, crosses):
     """C7's measurement (docs/calibration.md): the hand rule without its memory, a policy of
-    the eq. (7) state as the learner's are, is still at the step after 30 s at yaw 4° with
-    the default force filter (0.05 s; it leaves the corridor there later), and crosses in
-    about 20 s with 0.15 s."""
+    the eq. (7) state as the learner's are, crosses in about 20 s at yaw 4° with the default
+    force filter (0.15 s, calibrated to C7), and is still at the step after 30 s with the
+    value before (0.05 s; it leaves the corridor there later)."""
     lp = dataclasses.replace(CONFIG.learner, force_filter=force_filter, max_trial_time=30.0)
     (r,) = ev.evaluate(
         ev.baseline("memoryless"),

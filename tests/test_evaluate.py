@@ -344,11 +344,11 @@ def test_scripts_evaluate_a_run_in_the_state_it_trained_on(tmp_path):
     root = pathlib.Path(__file__).parent.parent
     probe = load_script(root / "benchmarks" / "greedy_probe.py")
     cfg = T.TrainConfig()
-    lp = dataclasses.replace(cfg.env.learner, force_filter=0.15, force_scale=25.0, nu=50.0)
+    lp = dataclasses.replace(cfg.env.learner, force_filter=0.3, force_scale=25.0, nu=50.0)
     cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, learner=lp))
     (tmp_path / T.CONFIG_FILE).write_text(json.dumps(cfg.to_json()))
     env = probe.config(tmp_path, 30.0)
-    assert (env.learner.force_filter, env.learner.force_scale, env.learner.nu) == (0.15, 25, 50)
+    assert (env.learner.force_filter, env.learner.force_scale, env.learner.nu) == (0.3, 25, 50)
     assert env.learner.max_trial_time == 30.0
     assert ev.trained_env(tmp_path) == cfg.env
     (tmp_path / T.CONFIG_FILE).unlink()

@@ -21,11 +21,9 @@ def configure_jax() -> None:
     - full float32 matrix products (``jax_default_matmul_precision = "highest"``). On NVIDIA GPUs
       JAX may compute float32 products in TF32 (a 10-bit mantissa), coarse for the mass-matrix
       and constraint solves of the physics; this keeps GPU and CPU runs integrating the same
-      equations. It costs about 1% of the trainer's speed, within run-to-run noise: 2.28 M
-      physics steps/s against 2.30 M with JAX's default precision, 16,384 robots on an NVIDIA
-      H100 on 2026-12-13 (``benchmarks/results/h100-2026-12-13-s3-knobs.jsonl``, that day's
-      physics settings; docs/decisions.md). Stale: measured before the calibration;
-      ``benchmarks/gpu_suite.py --only precision`` measures it again.
+      equations. It costs nothing measurable: 3.76 M physics steps/s against 3.63 M with JAX's
+      default precision, 16,384 robots on an NVIDIA H100 in one call on 2026-12-22
+      (``benchmarks/results/gpu-suite-2026-12-22/h100-precision.json``; docs/decisions.md).
     """
     import jax
 
