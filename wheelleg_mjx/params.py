@@ -543,7 +543,9 @@ class LearnerParams:
         "CPU cores of an H100 host, 2026-12-22): the greedy policies crossed 141 of the "
         "paper's 210 cases against 133 with 0.05 s and 257 of 480 track yaws × sides against "
         "210, with 2,203 training successes against 994; 2 of the 15 seeds stopped taking "
-        "action 1 on flat ground (0.05 s: none of these, 1 of seeds 8-15). Half the decision "
+        "action 1 on flat ground (0.05 s: none of these, 1 of seeds 8-15). Seeds 8-15, never "
+        "used for tuning, run once after: 86 against 61 of 112 cases, 171 against 73 of 256 "
+        "track yaws × sides, the beam heap 2 against 9 of 16. Half the decision "
         "period; a first-order filter of 0.05-0.3 s on a force read from spring deflections "
         "is plausible for this robot (C5)",
         "time constant of the low-pass filter on the eq. (1) forces of the state",
