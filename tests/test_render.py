@@ -11,13 +11,13 @@ import pytest
 
 PIL = pytest.importorskip("PIL", reason="rendering writes images with Pillow (extra 'render')")
 
-if ctypes.util.find_library("OSMesa") is None:
-    pytest.skip(
-        "no OSMesa GL backend for MuJoCo's CPU renderer (apt-get install -y libosmesa6)",
-        allow_module_level=True,
-    )
+needs_osmesa = pytest.mark.skipif(
+    ctypes.util.find_library("OSMesa") is None,
+    reason="no OSMesa GL backend for MuJoCo's CPU renderer (apt-get install -y libosmesa6)",
+)
 
 
+@needs_osmesa
 def test_two_frame_filmstrip_and_gif(tmp_path):
     """A separate process, so that MUJOCO_GL=osmesa is set before MuJoCo is first imported."""
     strip, gif = tmp_path / "strip.png", tmp_path / "trial.gif"
@@ -54,3 +54,18 @@ def test_bad_render_flags_exit_2(capsys):
             render.main(argv)
         assert e.value.code == 2
         assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_no_gl_backend_is_a_one_line_error_before_the_trial():
+    """GLFW with no display cannot open a context: render says so and exits 2 (no traceback)."""
+    argv = [
+        sys.executable, "-m", "wheelleg_mjx.render", "--policy", "rule", "--scene", "beams",
+        "--filmstrip", "never-written.png",
+    ]  # fmt: skip
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["MUJOCO_GL"] = "glfw"
+    done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2, done.stderr[-2000:]
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "OpenGL" in lines[0], done.stderr[-2000:]
+    assert "libosmesa6" in lines[0]

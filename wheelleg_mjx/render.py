@@ -22,6 +22,7 @@ os.environ.setdefault("MUJOCO_GL", "egl" if pathlib.Path("/dev/nvidia0").exists(
 
 import dataclasses  # noqa: E402
 import sys  # noqa: E402
+import warnings  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from typing import Any, NamedTuple  # noqa: E402
 
@@ -199,6 +200,26 @@ def _missing_writer(video: pathlib.Path | None) -> str | None:
     return None
 
 
+def _missing_gl() -> str | None:
+    """Why MuJoCo's renderer cannot open an OpenGL context here, or None.
+
+    Probed on an empty model before the trial runs, so that a machine without a GL backend
+    says so at once instead of after the simulation."""
+    try:
+        with warnings.catch_warnings():  # GLFW warns before it fails: the error says it all
+            warnings.simplefilter("ignore")
+            probe = mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 16, 16)
+    except Exception as e:  # noqa: BLE001: any backend failure has the same remedy
+        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        return (
+            f"MuJoCo's renderer could not open an OpenGL context with "
+            f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '')} ({reason.split(',')[0][:120]}); on a CPU: "
+            "apt-get install -y libosmesa6 and MUJOCO_GL=osmesa, on an NVIDIA GPU: MUJOCO_GL=egl"
+        )
+    probe.close()
+    return None
+
+
 def _parser() -> Parser:
     p = Parser(
         prog="python -m wheelleg_mjx.render",
@@ -244,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ev.UsageError(f"frames can be at most {MAX_SIZE[0]}x{MAX_SIZE[1]} px")
         if args.video is not None and args.video.suffix.lower() not in (".gif", ".mp4"):
             raise ev.UsageError(f"--video must end in .gif or .mp4, got {args.video}")
-        if (problem := _missing_writer(args.video)) is not None:
+        if (problem := _missing_writer(args.video) or _missing_gl()) is not None:
             raise ev.UsageError(problem)
         (case,) = ev.cases_from_flags(args)
         case = dataclasses.replace(case, seed=args.seed)
