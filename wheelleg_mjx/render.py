@@ -209,11 +209,12 @@ def _missing_gl() -> str | None:
         with warnings.catch_warnings():  # GLFW warns before it fails: the error says it all
             warnings.simplefilter("ignore")
             probe = mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 16, 16)
-    except Exception as e:  # noqa: BLE001: any backend failure has the same remedy
-        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    except Exception as e:  # noqa: BLE001 (any backend failure has the same remedy)
+        text = str(e).strip()
+        reason = text.splitlines()[0].split(",")[0][:120] if text else type(e).__name__
         return (
             f"MuJoCo's renderer could not open an OpenGL context with "
-            f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '')} ({reason.split(',')[0][:120]}); on a CPU: "
+            f"MUJOCO_GL={os.environ.get('MUJOCO_GL', '')} ({reason}); on a CPU: "
             "apt-get install -y libosmesa6 and MUJOCO_GL=osmesa, on an NVIDIA GPU: MUJOCO_GL=egl"
         )
     probe.close()
