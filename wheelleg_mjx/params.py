@@ -505,18 +505,22 @@ class LearnerParams:
         "decisions an exploratory draw of eq. (6) is held",
     )
     trace_lambda: float = param(
-        0.0,
+        0.5,
         "-",
-        "paper: eq. (5) is one-step Q-learning, so 0. Above 0 is an option beyond the paper "
-        "(eligibility traces, naive Q(λ)): every decision's TD error of eq. (5) also updates "
-        "the state-action pairs of the trial's earlier decisions, each through its trace, "
-        "decayed by γλ per decision and never cut at an exploratory action. A crossing that "
-        "needs one action held for 3-6 decisions, whose first effect is small, is then "
-        "credited to the decisions that started it, not only one decision back. In the MJX "
-        "trainer each robot keeps its own traces, reset when its next trial starts. Measured "
-        "2026-12-18 with the serial learner (C MuJoCo, seeds 0-3 paired, 500 trials of 40 s): "
-        "at 0.9, 183 against 246 training successes and greedy policies crossing 35 against "
-        "42 of the paper's 56 cases (docs/calibration.md, 'The corrected trainer')",
+        "beyond the paper, chosen by C6 (docs/calibration.md, 'Eligibility traces'; docs/"
+        "decisions.md). The paper's eq. (5) is one-step Q-learning: `--set "
+        "learner.trace_lambda=0` runs it. Above 0, eligibility traces (naive Q(λ)): every "
+        "decision's TD error of eq. (5) also updates the state-action pairs of the trial's "
+        "earlier decisions, each through its trace, decayed by γλ per decision (0.35 at 0.5) "
+        "and never cut at an exploratory action. A crossing that needs one action held for 3-6 "
+        "decisions, whose first effect is small, is then credited to the decisions that "
+        "started it, not only one decision back. In the MJX trainer each robot keeps its own "
+        "traces, reset when its next trial starts. Measured 2026-12-22 with the serial "
+        "learner (C MuJoCo, 500 trials of 40 s, greedy trials of 60 s, seeds 0-7 paired with "
+        "λ = 0, this project's 2-core CPU): at 0.5 the greedy policies crossed 90 against 77 "
+        "of the paper's 112 cases (2 seeds at least 13 of 14, against none) and 191 against "
+        "148 of 256 track yaws × sides, with 1,738 against 1,298 training successes. λ = 0.9 "
+        "(2026-12-18, force filter 0.05 s, seeds 0-3): 35 against 42 of 56 cases",
         "λ of the eligibility traces, 0: eq. (9) as the paper writes it",
     )
     blowup_speed: float = param(
