@@ -222,8 +222,11 @@ def test_a_blown_up_robot_does_not_poison_the_shared_weights(compiled):
     # blown-up trial counts as a completed trial, so later steps use α·0.997 (a 0.3% change).
     inc_bad = np.asarray(ts_bad.weights - ts.weights)
     inc_ref = np.asarray(ts_ref.weights - ts.weights)
-    assert np.abs(inc_ref).max() > 0
-    np.testing.assert_allclose(inc_bad, inc_ref, rtol=4e-3, atol=1e-9)
+    scale = np.abs(inc_ref).max()
+    assert scale > 0
+    # atol: float32 round-off where a unit's increment nearly cancels (with eligibility
+    # traces, an increment sums several decisions' TD errors).
+    np.testing.assert_allclose(inc_bad, inc_ref, rtol=4e-3, atol=1e-5 * scale)
     # Robot 1's trial is the same one, as rewarded (robot 0's transitions are masked).
     assert float(m_bad.reward_sum) == float(m_ref.reward_sum) != 0
     assert int(m_bad.updates) == int(m_ref.updates) > 0, "robot 1 never updated the weights"

@@ -284,7 +284,7 @@ class LearnerState(NamedTuple):
     opt_state: optax.OptState  # optax state (the injected learning rate α)
     trials_done: jax.Array  # [] int32, completed trials (α follows them, not the update count)
     # [B, N, 7] each robot's eligibility traces in its current trial (``trace_lambda`` > 0,
-    # an option beyond the paper; :func:`accumulate_traces`), None for the paper's eq. (9).
+    # beyond the paper, on by default; :func:`accumulate_traces`), None for the paper's eq. (9).
     traces: jax.Array | None = None
 
 
@@ -304,14 +304,14 @@ class Transition(NamedTuple):
 
 def initial_traces(p: LearnerParams, b: int, n_units: int) -> jax.Array | None:
     """``[b, n_units, 7]`` zero eligibility traces for B robots' new trials with
-    ``trace_lambda`` > 0 (Q(λ), an option), else None (the paper's eq. (9))."""
+    ``trace_lambda`` > 0 (Q(λ), beyond the paper), else None (the paper's eq. (9))."""
     return jnp.zeros((b, n_units, N_ACTIONS), jnp.float32) if p.trace_lambda > 0 else None
 
 
 def accumulate_traces(
     p: LearnerParams, traces: jax.Array, phi: jax.Array, actions: jax.Array, valid: jax.Array
 ) -> jax.Array:
-    """Eligibility traces of Q(λ), an option beyond the paper: e ← γλ·e + φ(s)·[a = a_t].
+    """Eligibility traces of Q(λ), beyond the paper (the default): e ← γλ·e + φ(s)·[a = a_t].
 
     traces ``[B, N, 7]`` (zero at a trial's start), phi ``[B, N]`` φ(s) of eq. (8) at the
     state where the action was chosen, actions ``[B]``, valid ``[B]`` bool -> ``[B, N, 7]``.
@@ -363,7 +363,7 @@ def q_learning_step(
     q_sa = jnp.take_along_axis(t.q, t.a_sym[:, None], axis=-1)[:, 0]
     delta = td_error(t.reward, q_sa, q_next, p.gamma, t.terminal, t.end_value)  # eq. (5)
     phi = features(t.s, grid)
-    if learner.traces is not None:  # Q(λ), an option beyond the paper; "sum" moves as "mean"
+    if learner.traces is not None:  # Q(λ), beyond the paper; "sum" moves as "mean" with it
         traces = accumulate_traces(p, learner.traces, phi, t.a_sym, t.valid)
         inc = traced_increment(phi, t.a_sym, delta, t.valid, traces)
         w, opt_state = apply_td_update(optimizer, learner.opt_state, w, inc, learner.trials_done, p)
@@ -402,7 +402,7 @@ def sequential_q_learning(
     """
     phi, phi_next = features(t.s, grid), features(s_next, grid)  # [B, N]; independent of w
     trials_done = learner.trials_done
-    traces = learner.traces  # Q(λ) (an option): each robot's, this transition included
+    traces = learner.traces  # Q(λ) (beyond the paper): each robot's, this transition included
     if traces is not None:
         traces = accumulate_traces(p, traces, phi, t.a_sym, t.valid)
 

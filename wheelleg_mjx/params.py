@@ -375,7 +375,9 @@ class LearnerParams:
         "paired with the defaults): at 0.99, 960 against 553 training successes, and greedy "
         "policies crossing 40 against 48 of the paper's 70 cases (docs/calibration.md); with the "
         "corrected trainer at 0.997 (t = 0.0022 by trial 500), seeds 0-1, 245 against 97 "
-        "training successes and 15 against 20 of 28 cases, 13 against 35 of 64 track yaws",
+        "training successes and 15 against 20 of 28 cases, 13 against 35 of 64 track yaws; "
+        "with force filter 0.15 s at 0.998 (t = 0.0037 by trial 500), seeds 0-1, 253 against "
+        "403 training successes, 13 against 19 of 28 cases, 24 against 46 of 64 yaws",
         "factor on t of eq. (6) after every completed trial",
     )
     force_scale: float = param(
@@ -549,7 +551,8 @@ class LearnerParams:
         "210, with 2,203 training successes against 994; 2 of the 15 seeds stopped taking "
         "action 1 on flat ground (0.05 s: none of these, 1 of seeds 8-15). Seeds 8-15, never "
         "used for tuning, run once after: 86 against 61 of 112 cases, 171 against 73 of 256 "
-        "track yaws × sides, the beam heap 2 against 9 of 16. Half the decision "
+        "track yaws × sides, the beam heap 2 against 9 of 16. 0.2 s, seeds 0-1: 16 against "
+        "19 of 28 cases, 26 against 46 of 64 yaws × sides. Half the decision "
         "period; a first-order filter of 0.05-0.3 s on a force read from spring deflections "
         "is plausible for this robot (C5)",
         "time constant of the low-pass filter on the eq. (1) forces of the state",

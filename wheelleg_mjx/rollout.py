@@ -163,8 +163,8 @@ class Robots(NamedTuple):
     best_x: jax.Array  # [B] furthest x reached in the current trial (m)
     prev_a: jax.Array  # [B] int32 physical action of the previous decision (−1: none)
     hold: jax.Array  # [B] int32 decisions the current exploratory draw is still held
-    # [B, 375, 7] each robot's eligibility traces in its trial (learner.trace_lambda > 0, an
-    # option beyond the paper), None for the paper's eq. (9): a checkpoint then holds none.
+    # [B, 375, 7] each robot's eligibility traces in its trial (learner.trace_lambda > 0,
+    # beyond the paper, the default), None for the paper's eq. (9): a checkpoint then holds none.
     traces: jax.Array | None = None
 
 
