@@ -521,7 +521,9 @@ class LearnerParams:
         "learner (C MuJoCo, 500 trials of 40 s, greedy trials of 60 s, seeds 0-7 paired with "
         "λ = 0, this project's 2-core CPU): at 0.5 the greedy policies crossed 90 against 77 "
         "of the paper's 112 cases (2 seeds at least 13 of 14, against none) and 191 against "
-        "148 of 256 track yaws × sides, with 1,738 against 1,298 training successes. λ = 0.9 "
+        "148 of 256 track yaws × sides, with 1,738 against 1,298 training successes; seeds "
+        "8-15, never used for tuning, run once after: 98 against 86 of 112 cases, 233 against "
+        "171 of 256 yaws × sides. λ = 0.9 "
         "(2026-12-18, force filter 0.05 s, seeds 0-3): 35 against 42 of 56 cases",
         "λ of the eligibility traces, 0: eq. (9) as the paper writes it",
     )
