@@ -523,7 +523,8 @@ class LearnerParams:
         "of the paper's 112 cases (2 seeds at least 13 of 14, against none) and 191 against "
         "148 of 256 track yaws × sides, with 1,738 against 1,298 training successes; seeds "
         "8-15, never used for tuning, run once after: 98 against 86 of 112 cases, 233 against "
-        "171 of 256 yaws × sides. λ = 0.9 "
+        "171 of 256 yaws × sides. λ = 0.7, seeds 0-3: 43 against 44 of 56 cases, 92 against "
+        "90 of 128 yaws × sides. λ = 0.9 "
         "(2026-12-18, force filter 0.05 s, seeds 0-3): 35 against 42 of 56 cases",
         "λ of the eligibility traces, 0: eq. (9) as the paper writes it",
     )
