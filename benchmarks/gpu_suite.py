@@ -80,8 +80,12 @@ chunks of one trial (3 decisions); its programs are shared where the sizes agree
 time_to_policy, throughput and precision compile one training chunk).
 
 Files in ``--out``: at most 8 (what the device returns), names of letters, digits and ``._-``:
-``<name>.json`` for each measurement that ran, ``serial_reproduce.json``, and the learning
-curve and the throughput plot (PNG) when there is room for them. Every JSON also holds the
+``<name>.json`` for each measurement that ran, ``serial_reproduce.json``, and, when there is
+room for them, the learning curve and the throughput plot (PNG) and ``learning_runs.tar.gz``:
+every learning run's ``config.json``, ``metrics.jsonl`` and ``policy.npz`` (refreshed with
+each checkpoint, so a cut run's policy comes back too), which ``tar xzf`` turns into folders
+that ``python -m wheelleg_mjx.evaluate --run runs/<name> --suite paper`` evaluates in C
+MuJoCo. Every JSON also holds the
 suite's plan at the time it was written (``suite``), so the last one written says what was
 skipped. Nothing is installed. Exit code: 0, or 1 if a measurement failed (its JSON holds the
 error; the others still run), 2 on bad input, 3 if ``--limit-s`` cut a measurement.
@@ -109,6 +113,7 @@ import shutil  # noqa: E402
 import signal  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
+import tarfile  # noqa: E402
 import tempfile  # noqa: E402
 import threading  # noqa: E402
 import traceback  # noqa: E402
@@ -411,11 +416,43 @@ def learning_payload(folder: pathlib.Path) -> dict:
     return {"summary": summary, "greedy_rows": greedy_rows, "results": results}
 
 
+RUNS_ARCHIVE = "learning_runs.tar.gz"
+RUN_FILES = ("config.json", "metrics.jsonl", "policy.npz")  # what evaluate --run reads
+
+
+def pack_runs(folder: pathlib.Path, dest: pathlib.Path) -> bool:
+    """``runs/<name>/`` of the reproduce folder ``folder``, each run's :data:`RUN_FILES` only
+    (its orbax checkpoints are too deep to come back from the device), as one archive
+    ``dest``; written whole or not at all. False when no run has a policy yet."""
+    files = sorted(
+        f for name in RUN_FILES for f in (folder / "runs").glob(f"*/{name}") if f.is_file()
+    )
+    if not any(f.name == "policy.npz" for f in files):
+        return False
+    part = dest.with_name(f".{dest.name}.part")  # a dot file: not counted as one of --out's
+    with tarfile.open(part, "w:gz") as tar:
+        for f in files:
+            tar.add(f, arcname=str(f.relative_to(folder)))
+    os.replace(part, dest)
+    return True
+
+
 def run_learning(suite: Suite, rec: Recorder) -> dict:
     from wheelleg_mjx import reproduce
 
     folder = suite.work / "learning"
-    rec.poll(lambda: learning_payload(folder))
+
+    def payload() -> dict:
+        # each run's policy.npz (written with every checkpoint) comes back in one archive,
+        # for `evaluate --run runs/<name> --suite paper` in C MuJoCo
+        if (RUNS_ARCHIVE in suite.extras or suite.room_for_extra()) and pack_runs(
+            folder, suite.out / RUNS_ARCHIVE
+        ):
+            if RUNS_ARCHIVE not in suite.extras:
+                suite.extras.append(RUNS_ARCHIVE)
+        return learning_payload(folder)
+
+    rec.poll(payload)
     code = reproduce.main([*suite.settings.learning_argv, "--out", str(folder)])
     if code != 0:
         raise RuntimeError(f"reproduce exited with code {code}")
@@ -423,7 +460,7 @@ def run_learning(suite: Suite, rec: Recorder) -> dict:
     runs = sorted((folder / "runs").glob("*-seed0"))
     if runs and suite.learned_policy is None:
         suite.learned_policy = runs[0]
-    return learning_payload(folder)
+    return payload()
 
 
 def learning_headline(p: dict) -> str:

@@ -167,3 +167,35 @@ def test_quick_adds_its_xla_flag_unless_given(gs):
 )
 def test_bad_flags_get_one_line_and_exit_2(argv, message):
     assert_one_line_error(run_script(SCRIPT, *argv), message)
+
+
+def test_learning_runs_come_back_as_one_archive_that_evaluate_reads(gs, tmp_path):
+    import tarfile
+
+    import numpy as np
+
+    from wheelleg_mjx import env as E
+    from wheelleg_mjx import evaluate as ev
+    from wheelleg_mjx import nrbf
+    from wheelleg_mjx.policy import save_policy
+
+    folder = tmp_path / "learning"
+    dest = tmp_path / "out" / gs.RUNS_ARCHIVE
+    dest.parent.mkdir()
+    run = folder / "runs" / "t0.01-seed0"
+    (run / "checkpoints" / "3" / "default").mkdir(parents=True)
+    (run / "checkpoints" / "3" / "default" / "x").write_text("deep")
+    assert not gs.pack_runs(folder, dest) and not dest.exists()  # no policy yet
+    lp = E.EnvConfig().learner
+    grid = nrbf.make_grid(lp.force_scale)
+    w = np.random.default_rng(0).normal(size=(375, 7))
+    save_policy(run / "policy.npz", w, grid.centres, grid.widths, lp.force_scale, lp.nu)
+    (run / "metrics.jsonl").write_text('{"kind": "train"}\n')
+    assert gs.pack_runs(folder, dest)
+    assert [p.name for p in dest.parent.iterdir()] == [gs.RUNS_ARCHIVE]  # no temporary left
+    with tarfile.open(dest) as tar:
+        names = sorted(tar.getnames())
+        tar.extractall(tmp_path / "back", filter="data")
+    assert names == ["runs/t0.01-seed0/metrics.jsonl", "runs/t0.01-seed0/policy.npz"]
+    policy = ev.run_policy(tmp_path / "back" / "runs" / "t0.01-seed0")
+    np.testing.assert_allclose(policy.weights, w)

@@ -98,9 +98,23 @@ def test_each_run_is_the_single_trainer_run(reproduction, tmp_path):
         assert run_rows[-1]["outcomes"] == g["outcomes_per_run"][i]
 
 
-def test_resume_equals_uninterrupted(reproduction, tmp_path):
+def test_resume_equals_uninterrupted(reproduction, tmp_path, monkeypatch):
     out, results = reproduction
+    # Each run's policy.npz is written with its checkpoint, before the final greedy
+    # evaluation: a run stopped there (a device call's time limit) keeps its policy.
+    at_evaluation = []
+
+    def spy(trainer, ts, n=None):
+        at_evaluation.append(
+            [load_policy(f / "policy.npz").weights for f in _run_folders(tmp_path)]
+        )
+        np.testing.assert_array_equal(np.stack(at_evaluation[-1]), np.asarray(ts.weights))
+        return rollout.greedy_evaluation(trainer, ts, n)
+
+    monkeypatch.setattr(runner, "greedy_evaluation", spy)
     R.reproduce(dataclasses.replace(CONFIG, trials=2), RUNS, tmp_path, log=lambda *_: None)
+    monkeypatch.undo()
+    assert len(at_evaluation) == 1 and len(at_evaluation[0]) == len(RUNS)
     first = json.loads((tmp_path / R.RESULTS_FILE).read_text())
     assert len(first["chunks"]) == 1
     resumed = R.reproduce(CONFIG, RUNS, tmp_path, resume=True, log=lambda *_: None)

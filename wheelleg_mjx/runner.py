@@ -5,11 +5,13 @@ stacked along a leading axis and trained as one ``vmap``-ped program (the ``repr
 command). It runs chunks of decisions (:mod:`wheelleg_mjx.rollout`) until the run has
 completed its trials. Every run writes the same outputs into its folder: ``config.json``,
 ``metrics.jsonl`` (a row per training chunk and per greedy evaluation), orbax
-``checkpoints/`` (the learner and the robots, so that a resumed run goes on bit for bit) and,
-at the end, ``policy.npz``. Progress reaches the caller through callbacks: ``log`` for lines
-of text, ``progress_fn`` after every training chunk and ``eval_fn`` after every greedy
-evaluation (as Brax's ``progress_fn``); the decision-by-decision lines inside a long chunk
-come from a :class:`DecisionPrinter` set on the trainer's hook for the length of the run.
+``checkpoints/`` (the learner and the robots, so that a resumed run goes on bit for bit) and
+``policy.npz``, the greedy policy of the last checkpoint (written with each checkpoint, so
+that a run stopped during its final greedy evaluation keeps its learned policy). Progress
+reaches the caller through callbacks: ``log`` for lines of text, ``progress_fn`` after every
+training chunk and ``eval_fn`` after every greedy evaluation (as Brax's ``progress_fn``); the
+decision-by-decision lines inside a long chunk come from a :class:`DecisionPrinter` set on the
+trainer's hook for the length of the run.
 """
 
 from __future__ import annotations
@@ -351,12 +353,22 @@ def train(
     if devices > 1:
         device = f"{devices} {device} devices"
 
+    lp = config.env.learner
+
     def save_checkpoints(ts: TrainState, robots: Robots) -> None:
         step = chunks_done(ts)
         if stacked_manager is not None:
             save_checkpoint(stacked_manager, ts, robots, step=step)
-        for i, mngr in enumerate(managers):
+        for i, (folder, mngr) in enumerate(zip(folders, managers, strict=True)):
             save_checkpoint(mngr, one(ts, i), one(robots, i), step=step)
+            save_policy(
+                folder / POLICY_FILENAME,
+                np.asarray(one(ts, i).weights),
+                np.asarray(trainer.grid.centres),
+                np.asarray(trainer.grid.widths),
+                lp.force_scale,
+                lp.nu,
+            )
 
     def evaluate(ts: TrainState, final: bool) -> None:
         t = time.perf_counter()
@@ -431,16 +443,6 @@ def train(
                 evaluate(ts, final=False)
         evaluate(ts, final=True)
 
-    lp = config.env.learner
-    for i, folder in enumerate(folders):
-        save_policy(
-            folder / POLICY_FILENAME,
-            np.asarray(one(ts, i).weights),
-            np.asarray(trainer.grid.centres),
-            np.asarray(trainer.grid.widths),
-            lp.force_scale,
-            lp.nu,
-        )
     if not stacked:
         log(
             f"done: {int(ts.trials_done)} trials in {time.perf_counter() - t0:.1f} s; "
