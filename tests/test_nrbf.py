@@ -675,8 +675,8 @@ def test_invalid_transitions_add_no_trace() -> None:
 @pytest.mark.parametrize("rule", ["mean", "sequential"])
 def test_traces_of_several_robots(grid: nrbf.Grid, rule: str) -> None:
     """B = 3 robots with traces of their own: the sequential rule is each robot's Q(λ) step
-    against the weights the one before left; the mean rule divides each unit's summed traced
-    TD errors by the robots' load of it, as eq. (9)'s mean rule does."""
+    against the weights the one before left; the mean rule moves each unit by the
+    eligibility-weighted mean of the traced TD errors, capped as eq. (9)'s mean rule is."""
     rng = np.random.default_rng(21)
     b = 3
     fx = rng.uniform(-30, 30, (2, b, 4)).astype(np.float32)
@@ -722,8 +722,55 @@ def test_traces_of_several_robots(grid: nrbf.Grid, rule: str) -> None:
     else:
         deltas = [r[k] + P.gamma * (phi_n[k] @ w0).max() - phi[k] @ w0[:, a[k]] for k in range(b)]
         drive = sum(deltas[k] * e[k] for k in np.flatnonzero(valid))
-        wn = w0 + 0.5 * drive / np.maximum(1.0, _load(phi[valid], a[valid]))
+        scale = np.maximum(1.0, e[valid].max(0)) / np.maximum(1.0, e[valid].sum(0))
+        wn = w0 + 0.5 * drive * scale
     np.testing.assert_allclose(np.asarray(got.weights), wn, rtol=1e-4, atol=1e-5)
+
+
+def test_robots_stalling_at_once_move_a_unit_by_their_mean(grid: nrbf.Grid) -> None:
+    """B robots with the same TD error and traces, the mean rule: no unit moves by more than
+    one full step α·δ (their mean), also the units their traces reach but this decision does
+    not load (the flat ground they drove on before stalling). Summing them there, B·α·δ·e,
+    drove action 1's value on flat ground far below the crossing actions' in the MJX trainer.
+    """
+    lp = dataclasses.replace(P, trace_lambda=0.5, batch_update="mean")
+    opt = nrbf.make_optimizer(lp)
+    rng = np.random.default_rng(5)
+    w0 = rng.normal(0, 0.1, (375, 7))
+    w = jnp.asarray(w0, jnp.float32)
+    fx_stall = np.array([30.0, 25.0, 0.0, 35.0], np.float32)  # forces at the step
+    s_stall = np.asarray(symmetry.symmetric_state(fx_stall, np.float32(0.0), P.nu), np.float32)
+    s_flat = np.zeros_like(s_stall)
+    phi_flat = np.asarray(nrbf.features(jnp.asarray(s_flat[None]), grid), np.float64)[0]
+    phi_stall = np.asarray(nrbf.features(jnp.asarray(s_stall[None]), grid), np.float64)[0]
+    assert phi_flat @ phi_stall < 1e-3  # two states far apart on the grid
+    e1 = np.zeros((375, 7), np.float32)
+    e1[:, 0] = phi_flat  # action 1 on flat ground, decisions ago
+    # eq. (5) for each robot: no reward, s' = s, action 3 (index 2) from the stall
+    delta = P.gamma * (phi_stall @ w0).max() - phi_stall @ w0[:, 2]
+    steps = {}
+    for b in (1, 16):
+        st = nrbf.LearnerState(w, opt.init(w), jnp.int32(0), jnp.asarray(np.stack([e1] * b)))
+        stall = jnp.asarray(np.stack([s_stall] * b))
+        t = nrbf.Transition(
+            s=stall,
+            q=nrbf.q_values(w, stall, grid),
+            a_sym=jnp.full(b, 2, jnp.int32),
+            reward=jnp.zeros(b, jnp.float32),
+            fx_next=jnp.asarray(np.stack([fx_stall] * b)),
+            beta_next=jnp.zeros(b, jnp.float32),
+            terminal=jnp.zeros(b, bool),
+            valid=jnp.ones(b, bool),
+            end_value=jnp.float32(0.0),
+        )
+        got = nrbf.q_learning_step(lp, grid, opt, st, t).weights
+        steps[b] = np.asarray(got, np.float64) - w0
+    full = 0.5 * abs(delta)  # α = 0.5 at trial 0
+    flat_unit = int(np.argmax(phi_flat))
+    one = steps[1][flat_unit, 0]
+    assert abs(one) == pytest.approx(full * P.gamma * 0.5 * phi_flat[flat_unit], rel=1e-3)
+    assert np.abs(steps[16]).max() <= full * (1 + 1e-4)
+    assert abs(steps[16][flat_unit, 0]) >= abs(one)  # 16 robots move it at least as one does
 
 
 def _load(phi: np.ndarray, actions: np.ndarray) -> np.ndarray:

@@ -325,20 +325,27 @@ def accumulate_traces(
     return p.gamma * p.trace_lambda * traces + phi_m[:, :, None] * onehot[:, None, :]
 
 
-def traced_increment(
-    phi: jax.Array, actions: jax.Array, delta: jax.Array, valid: jax.Array, traces: jax.Array
-) -> jax.Array:
+def traced_increment(delta: jax.Array, valid: jax.Array, traces: jax.Array) -> jax.Array:
     """The weight increment per unit of α with eligibility traces, ``[N, 7]``.
 
-    Δw = α · Σ_b δ_b·e_b / max(1, A): each robot's TD error δ_b (eq. 5) moves every unit
-    through its traces e_b (:func:`accumulate_traces`, already holding this transition), and
-    A is the load of :func:`batched_increment`, so that with B = 1 this is Q(λ)'s
-    w ← w + α δ e, and with λ = 0 it is :func:`batched_increment` itself.
+    Δw = α · Σ_b δ_b·e_b · max(1, max_b e_b) / max(1, Σ_b e_b), the sums and the largest over
+    the valid robots: each robot's TD error δ_b (eq. 5) moves every unit through its traces
+    e_b (:func:`accumulate_traces`, already holding this transition), and the unit moves by
+    the eligibility-weighted mean of those TD errors times the smaller of 1 and the robots'
+    total eligibility there (times the largest trace, where one robot's alone exceeds 1).
+    With B = 1 the factor is 1 and this is Q(λ)'s w ← w + α δ e; with λ = 0 (e_b = φ_b·[a =
+    a_b] ≤ 1) it is :func:`batched_increment`'s mean rule. Normalising by the traces, not by
+    this decision's load alone, matters where B robots stall at once: their TD errors reach
+    back, through their traces, to units none of them loads now (flat driving's, say), which
+    must move by their mean, not by their sum.
     """
-    load, _ = load_and_drive(phi, actions, delta, valid)  # the load of eq. (9)'s mean rule
-    delta_m = jnp.where(jnp.asarray(valid, bool), delta, 0.0)
-    drive = jnp.einsum("b,bna->na", delta_m, traces)
-    return drive / jnp.maximum(1.0, load)
+    ok = jnp.asarray(valid, bool)
+    delta_m = jnp.where(ok, delta, 0.0)
+    e = jnp.where(ok[:, None, None], traces, 0.0)  # [B, N, 7], non-negative
+    drive = jnp.einsum("b,bna->na", delta_m, e)
+    # the factor first: exactly 1 for one robot, so that B = 1 is w + α δ e to the bit
+    scale = jnp.maximum(1.0, jnp.max(e, axis=0)) / jnp.maximum(1.0, jnp.sum(e, axis=0))
+    return drive * scale
 
 
 def q_learning_step(
@@ -365,7 +372,7 @@ def q_learning_step(
     phi = features(t.s, grid)
     if learner.traces is not None:  # Q(λ), beyond the paper; "sum" moves as "mean" with it
         traces = accumulate_traces(p, learner.traces, phi, t.a_sym, t.valid)
-        inc = traced_increment(phi, t.a_sym, delta, t.valid, traces)
+        inc = traced_increment(delta, t.valid, traces)
         w, opt_state = apply_td_update(optimizer, learner.opt_state, w, inc, learner.trials_done, p)
         return learner._replace(weights=w, opt_state=opt_state, traces=traces)
     if p.batch_update == "sum":
@@ -415,7 +422,7 @@ def sequential_q_learning(
         if e_b is None:
             inc = batched_increment(phi_b[None], a[None], delta, ok[None])  # eq. (9), B = 1
         else:
-            inc = traced_increment(phi_b[None], a[None], delta, ok[None], e_b[None])
+            inc = traced_increment(delta, ok[None], e_b[None])
         return apply_td_update(optimizer, st, w, inc, trials_done, p), None
 
     end_value = jnp.broadcast_to(jnp.asarray(t.end_value, t.reward.dtype), t.reward.shape)

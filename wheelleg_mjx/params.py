@@ -359,8 +359,10 @@ class LearnerParams:
         "cases (14 against 20 of 28) and track yaws (31 against 35 of 64), as it had with the "
         "trainer whose step stayed at yaw 0 (seeds 0, 1, 2, 4: 33 against 40 of 56 cases); "
         "seeds 2 and 3 with the corrected trainer (2026-12-22): 14 against 22 of 28 cases, 10 "
-        "against 45 of 64 yaws: "
-        "docs/calibration.md, 'The corrected trainer' and 'The temperature'",
+        "against 45 of 64 yaws; t = 0.015 with λ = 0.5 (seeds 0, 1, 3-6 on the CPU cores of "
+        "an H100 host, 2026-12-22): 61 against 80 of 84 cases, 138 against 170 of 192 yaws: "
+        "docs/calibration.md, 'The corrected trainer', 'The temperature' and 'The defaults on "
+        "more seeds and another CPU'",
         "t, Boltzmann temperature of eq. (6)",
     )
     temperature_decay: float = param(
@@ -389,7 +391,9 @@ class LearnerParams:
         "500 trials of 40 s): 20 N (2026-12-18, the trainer whose step stayed at yaw 0) and "
         "25 N (2026-12-22, the corrected trainer, ν scaled with it) "
         "succeeded 0-1 times in 326-361 training trials, where 40 N succeeds 8-27 times in "
-        "its first 345 (docs/decisions.md)",
+        "its first 345; a coarser 60 N (ν 120 N/rad, 2026-12-22, seeds 0-6 paired on the "
+        "CPU cores of an H100 host, λ = 0.5): 1,013 against 1,829 training successes, 66 "
+        "against 86 of 98 cases (docs/decisions.md)",
         "half-width of the NRBF grid in each force dimension",
     )
     nu: float = param(
@@ -490,7 +494,9 @@ class LearnerParams:
         "paper's number of updates per trial. 'sum' (an option, not yet measured): the sum of "
         "the B robots' eq. (9) increments, capped where α times a unit's total activation "
         "exceeds 1 at a full step to their mean TD target; as cheap as 'mean', as many "
-        "updates as 'sequential' where the robots load different units",
+        "updates as 'sequential' where the robots load different units. With eligibility "
+        "traces (trace_lambda > 0) 'mean' moves each unit by the eligibility-weighted mean of "
+        "the robots' traced TD errors, at most a full step, and 'sum' moves as 'mean'",
         "how the B transitions of one decision update the shared Q-function",
     )
     explore_hold: int = param(
@@ -517,14 +523,16 @@ class LearnerParams:
         "and never cut at an exploratory action. A crossing that needs one action held for 3-6 "
         "decisions, whose first effect is small, is then credited to the decisions that "
         "started it, not only one decision back. In the MJX trainer each robot keeps its own "
-        "traces, reset when its next trial starts. Measured 2026-12-22 with the serial "
+        "traces, reset when its next trial starts, and the robots' traced TD errors move a "
+        "unit by their mean (learner.batch_update). Measured 2026-12-22 with the serial "
         "learner (C MuJoCo, 500 trials of 40 s, greedy trials of 60 s, seeds 0-7 paired with "
         "λ = 0, this project's 2-core CPU): at 0.5 the greedy policies crossed 90 against 77 "
         "of the paper's 112 cases (2 seeds at least 13 of 14, against none) and 191 against "
         "148 of 256 track yaws × sides, with 1,738 against 1,298 training successes; seeds "
         "8-15, never used for tuning, run once after: 98 against 86 of 112 cases, 233 against "
         "171 of 256 yaws × sides. λ = 0.7, seeds 0-3: 43 against 44 of 56 cases, 92 against "
-        "90 of 128 yaws × sides. λ = 0.9 "
+        "90 of 128 yaws × sides; seeds 0-6 on the CPU cores of an H100 host: 78 against 86 "
+        "of 98 cases, 165 against 200 of 224 yaws × sides. λ = 0.9 "
         "(2026-12-18, force filter 0.05 s, seeds 0-3): 35 against 42 of 56 cases",
         "λ of the eligibility traces, 0: eq. (9) as the paper writes it",
     )
