@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from wheelleg_mjx import env as E
 from wheelleg_mjx import nrbf, symmetry
 from wheelleg_mjx.params import LearnerParams
 
@@ -670,6 +671,28 @@ def test_invalid_transitions_add_no_trace() -> None:
     np.testing.assert_allclose(out[0], 0.35)  # γλ = 0.35, nothing added
     np.testing.assert_allclose(out[1][:, 4], [0.55, 1.15, 0.35])
     np.testing.assert_allclose(np.delete(out[1], 4, axis=1), 0.35)
+
+
+def test_watkins_traces_are_cut_at_an_exploratory_action() -> None:
+    """trace_cut "watkins": a robot whose action is not eq. (3)'s starts its traces afresh;
+    a greedy one decays them by γλ as naive Q(λ) does; an invalid transition cuts nothing."""
+    lp = dataclasses.replace(P, trace_lambda=0.5, trace_cut="watkins")
+    e = jnp.ones((3, 375, 7))
+    phi = jnp.full((3, 375), 0.1)
+    greedy = jnp.array([True, False, False])
+    valid = jnp.array([True, True, False])
+    out = np.asarray(nrbf.accumulate_traces(lp, e, phi, jnp.array([2, 4, 1]), valid, greedy))
+    naive = np.asarray(
+        nrbf.accumulate_traces(
+            dataclasses.replace(lp, trace_cut="naive"), e, phi, jnp.array([2, 4, 1]), valid, greedy
+        )
+    )
+    np.testing.assert_allclose(out[0], naive[0])  # greedy: decayed, not cut
+    np.testing.assert_allclose(np.delete(out[1], 4, axis=1), 0.0)  # exploratory: cut
+    np.testing.assert_allclose(out[1][:, 4], 0.1)  # ... then this transition's own trace
+    np.testing.assert_allclose(out[2], 0.35)  # invalid: decayed only
+    with pytest.raises(ValueError, match="learner.trace_cut"):
+        E.EnvConfig(learner=dataclasses.replace(P, trace_cut="cut"))
 
 
 @pytest.mark.parametrize("rule", ["mean", "sequential"])

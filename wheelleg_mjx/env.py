@@ -30,6 +30,7 @@ OUTCOME_NAMES = ("running", "success", "lateral", "tipped", "timeout", "blowup")
 
 MJX_INTEGRATORS = ("Euler", "implicitfast")  # MJCF spellings; what both MJX and C MuJoCo run
 BATCH_UPDATES = ("mean", "sum", "sequential")  # LearnerParams.batch_update
+TRACE_CUTS = ("naive", "watkins")  # LearnerParams.trace_cut
 CONES = ("pyramidal", "elliptic")  # RobotParams.cone, MJCF spellings
 INITIAL_Q = ("zero", "flat", "regular")  # LearnerParams.initial_q
 OBSTACLE_CONTACT_DISTANCE = 1e-3  # m: a wheel this close to an obstacle touches it
@@ -77,6 +78,10 @@ class EnvConfig:
             raise ValueError(
                 f"learner.batch_update must be one of {', '.join(BATCH_UPDATES)}, "
                 f"got {lp.batch_update!r}"
+            )
+        if lp.trace_cut not in TRACE_CUTS:
+            raise ValueError(
+                f"learner.trace_cut must be one of {', '.join(TRACE_CUTS)}, got {lp.trace_cut!r}"
             )
         if not (isinstance(lp.explore_hold, int) and lp.explore_hold >= 1):
             raise ValueError(

@@ -309,20 +309,32 @@ def initial_traces(p: LearnerParams, b: int, n_units: int) -> jax.Array | None:
 
 
 def accumulate_traces(
-    p: LearnerParams, traces: jax.Array, phi: jax.Array, actions: jax.Array, valid: jax.Array
+    p: LearnerParams,
+    traces: jax.Array,
+    phi: jax.Array,
+    actions: jax.Array,
+    valid: jax.Array,
+    greedy: jax.Array | None = None,
 ) -> jax.Array:
     """Eligibility traces of Q(λ), beyond the paper (the default): e ← γλ·e + φ(s)·[a = a_t].
 
     traces ``[B, N, 7]`` (zero at a trial's start), phi ``[B, N]`` φ(s) of eq. (8) at the
     state where the action was chosen, actions ``[B]``, valid ``[B]`` bool -> ``[B, N, 7]``.
-    Accumulating traces, decayed at every decision and never cut at an exploratory action
-    (naive Q(λ); Sutton & Barto, 2nd ed., 12.10): an invalid transition only decays them
-    (NaN φ included). With λ = 0 the trace is φ(s)·[a = a_t], and eq. (9) follows.
+    Accumulating traces, decayed at every decision and, with ``p.trace_cut`` "naive", never
+    cut at an exploratory action (naive Q(λ); Sutton & Barto, 2nd ed., 12.10); with
+    "watkins", zeroed first where ``greedy`` ``[B]`` (a_t is eq. (3)'s action) is False, so
+    that an exploratory action's TD errors reach back no further than itself. An invalid
+    transition only decays them (NaN φ included). With λ = 0 the trace is φ(s)·[a = a_t],
+    and eq. (9) follows.
     """
     valid = jnp.asarray(valid, bool)
+    decay = p.gamma * p.trace_lambda * traces
+    if p.trace_cut == "watkins" and greedy is not None:
+        cut = valid & ~jnp.asarray(greedy, bool)
+        decay = jnp.where(cut[:, None, None], 0.0, decay)
     onehot = valid[:, None] & (actions[:, None] == jnp.arange(N_ACTIONS))  # [B, 7]
     phi_m = jnp.where(valid[:, None], phi, 0.0)
-    return p.gamma * p.trace_lambda * traces + phi_m[:, :, None] * onehot[:, None, :]
+    return decay + phi_m[:, :, None] * onehot[:, None, :]
 
 
 def traced_increment(delta: jax.Array, valid: jax.Array, traces: jax.Array) -> jax.Array:
@@ -371,7 +383,8 @@ def q_learning_step(
     delta = td_error(t.reward, q_sa, q_next, p.gamma, t.terminal, t.end_value)  # eq. (5)
     phi = features(t.s, grid)
     if learner.traces is not None:  # Q(λ), beyond the paper; "sum" moves as "mean" with it
-        traces = accumulate_traces(p, learner.traces, phi, t.a_sym, t.valid)
+        greedy = t.a_sym == jnp.argmax(t.q, axis=-1)  # eq. (3)'s action, for trace_cut
+        traces = accumulate_traces(p, learner.traces, phi, t.a_sym, t.valid, greedy)
         inc = traced_increment(delta, t.valid, traces)
         w, opt_state = apply_td_update(optimizer, learner.opt_state, w, inc, learner.trials_done, p)
         return learner._replace(weights=w, opt_state=opt_state, traces=traces)
@@ -395,7 +408,7 @@ def sequential_q_learning(
     """Eqs. (5) and (9) applied to B transitions ``t`` one after another, robot 0 first.
 
     s_next ``[B, 4]``: the eq. (7) states at the end of the period (``t.fx_next`` and
-    ``t.beta_next`` are not read; ``t.q`` neither). Transition b
+    ``t.beta_next`` are not read; ``t.q`` only for ``trace_cut``). Transition b
     is the single-robot update of :func:`q_learning_step` against the weights that
     transitions 0 … b−1 left: Q(s_b, a_b) and max Q(s'_b, ·) are evaluated then, not when the
     actions were chosen. This is the paper's algorithm with B trials' experience interleaved
@@ -411,7 +424,8 @@ def sequential_q_learning(
     trials_done = learner.trials_done
     traces = learner.traces  # Q(λ) (beyond the paper): each robot's, this transition included
     if traces is not None:
-        traces = accumulate_traces(p, traces, phi, t.a_sym, t.valid)
+        greedy = t.a_sym == jnp.argmax(t.q, axis=-1)  # eq. (3)'s action, for trace_cut
+        traces = accumulate_traces(p, traces, phi, t.a_sym, t.valid, greedy)
 
     def one(carry, x):
         w, st = carry

@@ -536,6 +536,17 @@ class LearnerParams:
         "(2026-12-18, force filter 0.05 s, seeds 0-3): 35 against 42 of 56 cases",
         "λ of the eligibility traces, 0: eq. (9) as the paper writes it",
     )
+    trace_cut: str = param(
+        "naive",
+        "-",
+        "beyond the paper, with trace_lambda > 0. 'naive' (the default, the measured Q(λ)): "
+        "the traces are never cut. 'watkins' (an option, Watkins's Q(λ); Sutton & Barto, "
+        "2nd ed., 12.10): a trial's traces are zeroed before a decision whose action is not "
+        "the greedy one of eq. (3), so that an exploratory action's outcome is not credited "
+        "to the decisions before it (flat driving's action 1, when a drawn crossing action "
+        "stalls at the step)",
+        "when the eligibility traces are cut",
+    )
     blowup_speed: float = param(
         1e3,
         "m/s or rad/s",
