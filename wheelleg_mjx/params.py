@@ -545,8 +545,8 @@ class LearnerParams:
         "the greedy one of eq. (3), so that an exploratory action's outcome is not credited "
         "to the decisions before it (flat driving's action 1, when a drawn crossing action "
         "stalls at the step). Measured 2026-12-22 with the serial learner (C MuJoCo, 500 "
-        "trials of 40 s, seeds 0-5 paired with the defaults, this project's CPU): 74 "
-        "against 66 of 84 cases, 161 against 133 of 192 track yaws × sides "
+        "trials of 40 s, seeds 0-7 paired with the defaults, this project's CPU): 100 "
+        "against 90 of 112 cases, 212 against 191 of 256 track yaws × sides "
         "(docs/calibration.md, 'Watkins's Q(λ)')",
         "when the eligibility traces are cut",
     )
