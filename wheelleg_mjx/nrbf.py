@@ -337,6 +337,16 @@ def accumulate_traces(
     return decay + phi_m[:, :, None] * onehot[:, None, :]
 
 
+def transition_traces(
+    p: LearnerParams, traces: jax.Array, phi: jax.Array, t: Transition
+) -> jax.Array:
+    """:func:`accumulate_traces` for the B transitions ``t`` (φ(s) ``phi``), each action's
+    greediness (eq. (3): the largest of ``t.q``, the values it was chosen from) for
+    ``trace_cut``."""
+    greedy = t.a_sym == jnp.argmax(t.q, axis=-1)
+    return accumulate_traces(p, traces, phi, t.a_sym, t.valid, greedy)
+
+
 def traced_increment(delta: jax.Array, valid: jax.Array, traces: jax.Array) -> jax.Array:
     """The weight increment per unit of α with eligibility traces, ``[N, 7]``.
 
@@ -383,8 +393,7 @@ def q_learning_step(
     delta = td_error(t.reward, q_sa, q_next, p.gamma, t.terminal, t.end_value)  # eq. (5)
     phi = features(t.s, grid)
     if learner.traces is not None:  # Q(λ), beyond the paper; "sum" moves as "mean" with it
-        greedy = t.a_sym == jnp.argmax(t.q, axis=-1)  # eq. (3)'s action, for trace_cut
-        traces = accumulate_traces(p, learner.traces, phi, t.a_sym, t.valid, greedy)
+        traces = transition_traces(p, learner.traces, phi, t)
         inc = traced_increment(delta, t.valid, traces)
         w, opt_state = apply_td_update(optimizer, learner.opt_state, w, inc, learner.trials_done, p)
         return learner._replace(weights=w, opt_state=opt_state, traces=traces)
@@ -424,8 +433,7 @@ def sequential_q_learning(
     trials_done = learner.trials_done
     traces = learner.traces  # Q(λ) (beyond the paper): each robot's, this transition included
     if traces is not None:
-        greedy = t.a_sym == jnp.argmax(t.q, axis=-1)  # eq. (3)'s action, for trace_cut
-        traces = accumulate_traces(p, traces, phi, t.a_sym, t.valid, greedy)
+        traces = transition_traces(p, traces, phi, t)
 
     def one(carry, x):
         w, st = carry
