@@ -1,5 +1,5 @@
-"""The trainer: a tiny CPU run, trials that flow, resume equals uninterrupted, blow-up
-isolation, the CLI."""
+"""The trainer: a tiny CPU run, trials that flow, resume equals uninterrupted (also after a
+Ctrl-C), blow-up isolation, the CLI."""
 
 from __future__ import annotations
 
@@ -9,7 +9,9 @@ import importlib
 import importlib.util
 import io
 import json
+import os
 import pathlib
+import signal
 import subprocess
 import sys
 
@@ -22,6 +24,7 @@ import pytest
 from wheelleg_mjx import env as E
 from wheelleg_mjx import rollout, runner
 from wheelleg_mjx import train as T
+from wheelleg_mjx.interrupt import Interrupted
 from wheelleg_mjx.model import scenes
 from wheelleg_mjx.policy import load_policy
 from wheelleg_mjx.serial import SerialTrainer
@@ -152,6 +155,24 @@ def test_resume_equals_uninterrupted(full_run, tmp_path):
         np.testing.assert_array_equal(
             np.asarray(a), np.asarray(b), err_msg=jax.tree_util.keystr(path)
         )
+
+
+def test_ctrl_c_stops_the_mjx_trainer_at_a_checkpoint_that_resumes_bit_for_bit(tmp_path):
+    """Ctrl-C in the first chunk: the run stops after it with its checkpoint written, and
+    --resume then ends where an uninterrupted run ends."""
+
+    def ctrl_c(ts, rows, dt):  # called after each chunk, in the main thread
+        os.kill(os.getpid(), signal.SIGINT)
+
+    stopped = tmp_path / "stopped"
+    with pytest.raises(Interrupted, match="after chunk 1"):
+        T.train(CONFIG, stopped, log=lambda *_: None, progress_fn=ctrl_c)
+    rows = [json.loads(x) for x in (stopped / T.METRICS_FILE).read_text().splitlines()]
+    assert [r["kind"] for r in rows] == ["train"]  # no evaluation of an unfinished run
+    resumed = T.train(CONFIG, stopped, resume=True, log=lambda *_: None)
+    whole = T.train(CONFIG, tmp_path / "whole", log=lambda *_: None)
+    assert int(resumed.chunk) == int(whole.chunk) == 2
+    np.testing.assert_array_equal(np.asarray(resumed.weights), np.asarray(whole.weights))
 
 
 def test_the_runner_trains_what_the_core_computes(full_run, compiled):

@@ -45,9 +45,10 @@ from typing import Any
 import jax
 import numpy as np
 
-from wheelleg_mjx import configure_jax
+from wheelleg_mjx import configure_jax, interrupt
 from wheelleg_mjx import env as E
 from wheelleg_mjx import train as T
+from wheelleg_mjx.interrupt import Interrupted
 from wheelleg_mjx.rollout import (
     ChunkMetrics,
     TrainConfig,
@@ -441,6 +442,7 @@ def _runs_from_args(args: argparse.Namespace) -> list[Run]:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     configure_jax()
+    out = None
     try:
         if args.seeds <= 0:
             raise UsageError(f"--seeds must be a positive integer, got {args.seeds}")
@@ -469,6 +471,10 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except (Interrupted, KeyboardInterrupt) as e:
+        if out is None:
+            return interrupt.EXIT_CODE
+        return interrupt.report(f"python -m wheelleg_mjx.reproduce --resume {out}", str(e) or None)
     return 0
 
 

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from wheelleg_mjx import env as E
+from wheelleg_mjx.interrupt import Interrupted, stop_requests
 from wheelleg_mjx.policy import POLICY_FILENAME, save_policy
 from wheelleg_mjx.rollout import (
     SEQUENTIAL_UNSPLIT,
@@ -395,52 +396,59 @@ def train(
             f"{time.perf_counter() - t0:.1f} s ({what} on {device}, {config.schedule} schedule)"
         )
         ts, robots = place(compiled, ts, robots)  # a restored checkpoint's too
-        while np.any(trials_done(ts) < config.trials):
-            training = trials_done(ts) < config.trials  # [R]: the runs still training
-            t = time.perf_counter()
-            new_ts, new_robots, m, _ = compiled(ts, robots, temperature, True, mode)
-            if stacked and not training.all():  # the runs that are done keep their state
-                pick = functools.partial(_pick, jnp.asarray(training))
-                new_ts = jax.tree.map(pick, new_ts, ts)
-                new_robots = jax.tree.map(pick, new_robots, robots)
-            ts, robots = new_ts, new_robots
-            jax.block_until_ready(ts.weights)
-            dt = time.perf_counter() - t
-            rows = [
-                metrics_row("train", one(ts, i), one(m, i), dt, config) if training[i] else None
-                for i in range(n)
-            ]
-            for folder, row in zip(folders, rows, strict=True):
-                if row is not None:
-                    _append(folder, row)
-            if progress_fn is not None:
-                progress_fn(ts, rows, dt)
-            done = chunks_done(ts)
-            if stacked:
-                live = [r for r in rows if r is not None]
-                steps = sum(r["physics_steps"] for r in live)
-                rates = [r["success_rate"] or 0.0 for r in live]
-                log(
-                    f"[chunk {done}] {len(live)} of {n} runs training, trials "
-                    f"{int(trials_done(ts).min())}-{int(trials_done(ts).max())}/{config.trials} | "
-                    f"training success {mean_sd(rates)} | {steps / dt:.3g} steps/s"
-                )
-            else:
-                row = rows[0]
-                rate = "-" if row["success_rate"] is None else f"{row['success_rate']:.1%}"
-                log(
-                    f"[chunk {done}] trials {int(ts.trials_done)}/{config.trials} "
-                    f"(+{row['trials']}) | success {rate} | reward {row['mean_reward']:.4f} | "
-                    f"α {row['alpha']:.4f} | {row['steps_per_s']:.3g} steps/s | "
-                    f"blow-ups {row['blowups']}"
-                )
-            if not bool(jnp.all(jnp.isfinite(ts.weights))):
-                raise RuntimeError("the weights stopped being finite; this is a bug")
-            finished = not np.any(trials_done(ts) < config.trials)
-            if done % config.checkpoint_every == 0 or finished:
-                save_checkpoints(ts, robots)
-            if config.eval_every and done % config.eval_every == 0 and not finished:
-                evaluate(ts, final=False)
+        with stop_requests() as stopping:  # Ctrl-C: stop at the next checkpoint
+            while np.any(trials_done(ts) < config.trials):
+                training = trials_done(ts) < config.trials  # [R]: the runs still training
+                t = time.perf_counter()
+                new_ts, new_robots, m, _ = compiled(ts, robots, temperature, True, mode)
+                if stacked and not training.all():  # the runs that are done keep their state
+                    pick = functools.partial(_pick, jnp.asarray(training))
+                    new_ts = jax.tree.map(pick, new_ts, ts)
+                    new_robots = jax.tree.map(pick, new_robots, robots)
+                ts, robots = new_ts, new_robots
+                jax.block_until_ready(ts.weights)
+                dt = time.perf_counter() - t
+                rows = [
+                    metrics_row("train", one(ts, i), one(m, i), dt, config) if training[i] else None
+                    for i in range(n)
+                ]
+                for folder, row in zip(folders, rows, strict=True):
+                    if row is not None:
+                        _append(folder, row)
+                if progress_fn is not None:
+                    progress_fn(ts, rows, dt)
+                done = chunks_done(ts)
+                if stacked:
+                    live = [r for r in rows if r is not None]
+                    steps = sum(r["physics_steps"] for r in live)
+                    rates = [r["success_rate"] or 0.0 for r in live]
+                    lo, hi = int(trials_done(ts).min()), int(trials_done(ts).max())
+                    log(
+                        f"[chunk {done}] {len(live)} of {n} runs training, trials "
+                        f"{lo}-{hi}/{config.trials} | training success {mean_sd(rates)} | "
+                        f"{steps / dt:.3g} steps/s"
+                    )
+                else:
+                    row = rows[0]
+                    rate = "-" if row["success_rate"] is None else f"{row['success_rate']:.1%}"
+                    log(
+                        f"[chunk {done}] trials {int(ts.trials_done)}/{config.trials} "
+                        f"(+{row['trials']}) | success {rate} | reward {row['mean_reward']:.4f} | "
+                        f"α {row['alpha']:.4f} | {row['steps_per_s']:.3g} steps/s | "
+                        f"blow-ups {row['blowups']}"
+                    )
+                if not bool(jnp.all(jnp.isfinite(ts.weights))):
+                    raise RuntimeError("the weights stopped being finite; this is a bug")
+                finished = not np.any(trials_done(ts) < config.trials)
+                if done % config.checkpoint_every == 0 or finished or stopping():
+                    save_checkpoints(ts, robots)
+                if stopping() and not finished:
+                    raise Interrupted(
+                        f"stopped by Ctrl-C after chunk {done} "
+                        f"({int(trials_done(ts).min())} trials), its checkpoint written in {out}"
+                    )
+                if config.eval_every and done % config.eval_every == 0 and not finished:
+                    evaluate(ts, final=False)
         evaluate(ts, final=True)
 
     if not stacked:

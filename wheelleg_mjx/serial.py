@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from wheelleg_mjx import _mj_step_ffi, configure_jax, nrbf, runner
+from wheelleg_mjx import _mj_step_ffi, configure_jax, interrupt, nrbf, runner
 from wheelleg_mjx import controller as ctl
 from wheelleg_mjx import env as E
 from wheelleg_mjx.cli import (
@@ -799,6 +799,10 @@ def main(argv: list[str] | None = None) -> int:
         train(config, out, resume=args.resume is not None, log=lambda x: print(x, flush=True))
     except runner.UsageError as e:
         p.error(str(e))
+    except KeyboardInterrupt:
+        if args.resume is None and args.out is None:
+            return interrupt.EXIT_CODE  # nothing was written to resume from
+        return interrupt.report(f"python -m wheelleg_mjx.serial --resume {out}")
     return 0
 
 

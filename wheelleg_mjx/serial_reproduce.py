@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from wheelleg_mjx import env as E
-from wheelleg_mjx import runner
+from wheelleg_mjx import interrupt, runner
 from wheelleg_mjx.reproduce import (
     CURVE_FILE,
     RESULTS_FILE,
@@ -141,7 +141,12 @@ def worker_main(argv: list[str] | None = None) -> int:
     from wheelleg_mjx import configure_jax
 
     configure_jax()
-    run_one(args.folder, args.eval_trial_time, args.eval_yaws, log=lambda s: print(s, flush=True))
+    try:
+        log = lambda s: print(s, flush=True)  # noqa: E731
+        run_one(args.folder, args.eval_trial_time, args.eval_yaws, log=log)
+    except KeyboardInterrupt:  # Ctrl-C reaches every process of the terminal's group
+        print("interrupted", flush=True)
+        return interrupt.EXIT_CODE
     return 0
 
 
@@ -461,6 +466,8 @@ def main_from_args(args: argparse.Namespace, runs: list[Run] | None) -> int:
     except RuntimeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        return interrupt.report(f"python -m wheelleg_mjx.reproduce --resume {out}")
     if args.fig6 is not False:
         draw_fig6(out, eval_trial_time, jobs, config.trials, log=lambda s: print(s, flush=True))
     return 0

@@ -19,7 +19,7 @@ import pathlib
 import sys
 import time
 
-from wheelleg_mjx import configure_jax
+from wheelleg_mjx import configure_jax, interrupt
 from wheelleg_mjx.cli import (
     Parser,
     add_learner_flags,
@@ -28,6 +28,7 @@ from wheelleg_mjx.cli import (
     learner_flags_error,
     max_trial_time_error,
 )
+from wheelleg_mjx.interrupt import Interrupted
 from wheelleg_mjx.rollout import SCHEDULES, TrainConfig
 from wheelleg_mjx.runner import CHECKPOINT_DIR, CONFIG_FILE, METRICS_FILE, UsageError, train
 
@@ -240,6 +241,7 @@ def serial_warning(args: argparse.Namespace) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     configure_jax()
+    out = None
     try:
         if args.resume is not None:
             out = args.resume
@@ -281,6 +283,10 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except (Interrupted, KeyboardInterrupt) as e:
+        if out is None:
+            return interrupt.EXIT_CODE
+        return interrupt.report(f"python -m wheelleg_mjx.train --resume {out}", str(e) or None)
     return 0
 
 
