@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import pathlib
@@ -20,12 +21,16 @@ from wheelleg_mjx import train as T
 
 def test_the_first_ctrl_c_is_noted_the_second_raises_and_the_handler_comes_back():
     before = signal.getsignal(signal.SIGINT)
-    with interrupt.stop_requests() as stopping:
-        assert not stopping()
-        os.kill(os.getpid(), signal.SIGINT)
-        assert stopping()
-        with pytest.raises(KeyboardInterrupt):
+    gc.disable()  # the handler runs at the next bytecode: not inside a collector's callback
+    try:
+        with interrupt.stop_requests() as stopping:
+            assert not stopping()
             os.kill(os.getpid(), signal.SIGINT)
+            assert stopping()
+            with pytest.raises(KeyboardInterrupt):
+                os.kill(os.getpid(), signal.SIGINT)
+    finally:
+        gc.enable()
     assert signal.getsignal(signal.SIGINT) is before
 
 

@@ -599,9 +599,17 @@ def test_persist_starts_holding_at_the_first_learning_decision():
 # --- Q(λ), an option beyond the paper ---------------------------------------------------------
 
 
-def _traced_trial(grid: nrbf.Grid, lam: float, traces: bool, valid: np.ndarray, seed: int = 11):
-    """One robot's trial of len(valid) decisions through q_learning_step; with a terminal
-    last transition. Returns (weights, the numpy Q(λ) loop's weights)."""
+def _traced_trial(
+    grid: nrbf.Grid,
+    lam: float,
+    traces: bool,
+    valid: np.ndarray,
+    seed: int = 11,
+    cut: str = "watkins",
+):
+    """One robot's trial of len(valid) decisions through q_learning_step, traces cut as
+    ``cut`` says; with a terminal last transition. Returns (weights, the numpy Q(λ) loop's
+    weights, the initial weights)."""
     rng = np.random.default_rng(seed)
     k = len(valid)
     fx = rng.uniform(-30, 30, (k + 1, 4)).astype(np.float32)
@@ -609,7 +617,7 @@ def _traced_trial(grid: nrbf.Grid, lam: float, traces: bool, valid: np.ndarray, 
     actions = rng.integers(0, 7, k).astype(np.int32)
     rewards = rng.uniform(0, 0.1, k).astype(np.float32)
     terminal = np.arange(k) == k - 1
-    lp = dataclasses.replace(P, trace_lambda=lam)
+    lp = dataclasses.replace(P, trace_lambda=lam, trace_cut=cut)
     opt = nrbf.make_optimizer(lp)
     w = jnp.asarray(rng.normal(0, 0.1, (375, 7)), jnp.float32)
     w0 = np.asarray(w, np.float64)
@@ -630,13 +638,16 @@ def _traced_trial(grid: nrbf.Grid, lam: float, traces: bool, valid: np.ndarray, 
             end_value=jnp.float32(-0.3),
         )
         st = step(st, t)
-    # Naive Q(λ) with accumulating traces, written out (Sutton & Barto, 2nd ed., 12.10).
+    # Q(λ) with accumulating traces, written out (Sutton & Barto, 2nd ed., 12.10): naive, or
+    # Watkins's, whose traces start afresh at an action that is not the greedy one.
     phi = np.asarray(nrbf.features(jnp.asarray(s), grid), np.float64)
     alpha, e, wn = 0.5 * 0.997**3, np.zeros((375, 7)), w0.copy()
     for i in range(k):
         e *= P.gamma * lam
         if not valid[i]:
             continue
+        if cut == "watkins" and actions[i] != np.argmax(phi[i] @ wn):
+            e[:] = 0.0
         v_next = -0.3 if terminal[i] else (phi[i + 1] @ wn).max()
         delta = rewards[i] + P.gamma * v_next - phi[i] @ wn[:, actions[i]]
         e[:, actions[i]] += phi[i]
@@ -644,13 +655,21 @@ def _traced_trial(grid: nrbf.Grid, lam: float, traces: bool, valid: np.ndarray, 
     return np.asarray(st.weights, np.float64), wn, w0
 
 
-def test_eligibility_traces_against_numpy_q_lambda(grid: nrbf.Grid) -> None:
+@pytest.mark.parametrize("cut", ["watkins", "naive"])
+def test_eligibility_traces_against_numpy_q_lambda(grid: nrbf.Grid, cut: str) -> None:
     valid = np.array([False, True, True, True, True, True, True, True])
-    got, expected, w0 = _traced_trial(grid, 0.8, True, valid)
+    got, expected, w0 = _traced_trial(grid, 0.8, True, valid, cut=cut)
     np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-6)
     # The traces reach back: one-step Q-learning on the same trial ends elsewhere.
-    one_step, _, _ = _traced_trial(grid, 0.0, False, valid)
+    one_step, _, _ = _traced_trial(grid, 0.0, False, valid, cut=cut)
     assert np.abs(got - one_step).max() > 1e-3 and np.abs(got - w0).max() > 1e-3
+
+
+def test_watkins_and_naive_traces_part_on_a_trial_with_exploratory_actions(grid) -> None:
+    valid = np.ones(8, bool)
+    watkins, _, _ = _traced_trial(grid, 0.8, True, valid, cut="watkins")
+    naive, _, _ = _traced_trial(grid, 0.8, True, valid, cut="naive")
+    assert np.abs(watkins - naive).max() > 1e-3
 
 
 def test_zero_lambda_traces_are_eq9(grid: nrbf.Grid) -> None:
@@ -707,7 +726,8 @@ def test_traces_of_several_robots(grid: nrbf.Grid, rule: str) -> None:
     a = rng.integers(0, 7, b).astype(np.int32)
     r = rng.uniform(0, 0.1, b).astype(np.float32)
     valid = np.array([True, False, True])
-    lp = dataclasses.replace(P, trace_lambda=0.9, batch_update=rule)
+    # naive traces: the rules, not the cut (which would zero e0 at the robots' random actions)
+    lp = dataclasses.replace(P, trace_lambda=0.9, batch_update=rule, trace_cut="naive")
     opt = nrbf.make_optimizer(lp)
     w0 = rng.normal(0, 0.1, (375, 7))
     e0 = np.abs(rng.normal(0, 0.3, (b, 375, 7)))
@@ -756,7 +776,8 @@ def test_robots_stalling_at_once_move_a_unit_by_their_mean(grid: nrbf.Grid) -> N
     not load (the flat ground they drove on before stalling). Summing them there, B·α·δ·e,
     drove action 1's value on flat ground far below the crossing actions' in the MJX trainer.
     """
-    lp = dataclasses.replace(P, trace_lambda=0.5, batch_update="mean")
+    # naive traces: the stall's action need not be the greedy one for its error to reach back
+    lp = dataclasses.replace(P, trace_lambda=0.5, batch_update="mean", trace_cut="naive")
     opt = nrbf.make_optimizer(lp)
     rng = np.random.default_rng(5)
     w0 = rng.normal(0, 0.1, (375, 7))

@@ -454,6 +454,20 @@ def test_set_changes_parameters_and_is_kept_in_the_config():
             T.config_from_args(T.parser().parse_args(["--set", text]))
 
 
+def test_a_saved_config_older_than_a_learner_field_keeps_what_its_run_was_made_with():
+    """A run saved before eligibility traces (and their cut) existed resumes as it was
+    trained, one-step eq. (9), not with today's defaults; a current config keeps its own."""
+    old = pathlib.Path(__file__).parents[1] / "benchmarks/results/serial-cpu-2026-12-18"
+    saved = json.loads(next(old.glob("*/config.json")).read_text())
+    assert not {"trace_lambda", "trace_cut"} & set(saved["env"]["learner"])
+    lp = T.TrainConfig.from_json(saved).env.learner
+    assert (lp.trace_lambda, lp.trace_cut) == (0.0, "naive")
+    now = E.EnvConfig().learner
+    assert (now.trace_lambda, now.trace_cut) == (0.5, "watkins")
+    again = T.TrainConfig.from_json(json.loads(json.dumps(CONFIG.to_json()))).env.learner
+    assert (again.trace_lambda, again.trace_cut) == (0.5, "watkins")
+
+
 def test_out_that_is_a_file_is_refused(tmp_path):
     f = tmp_path / "file"
     f.write_text("x")

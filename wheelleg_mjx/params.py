@@ -515,39 +515,45 @@ class LearnerParams:
     trace_lambda: float = param(
         0.5,
         "-",
-        "beyond the paper, chosen by C6 (docs/calibration.md, 'Eligibility traces'; docs/"
-        "decisions.md). The paper's eq. (5) is one-step Q-learning: `--set "
-        "learner.trace_lambda=0` runs it. Above 0, eligibility traces (naive Q(λ)): every "
-        "decision's TD error of eq. (5) also updates the state-action pairs of the trial's "
-        "earlier decisions, each through its trace, decayed by γλ per decision (0.35 at 0.5) "
-        "and never cut at an exploratory action. A crossing that needs one action held for 3-6 "
-        "decisions, whose first effect is small, is then credited to the decisions that "
-        "started it, not only one decision back. In the MJX trainer each robot keeps its own "
-        "traces, reset when its next trial starts, and the robots' traced TD errors move a "
-        "unit by their mean (learner.batch_update). Measured 2026-12-22 with the serial "
-        "learner (C MuJoCo, 500 trials of 40 s, greedy trials of 60 s, seeds 0-7 paired with "
-        "λ = 0, this project's 2-core CPU): at 0.5 the greedy policies crossed 90 against 77 "
-        "of the paper's 112 cases (2 seeds at least 13 of 14, against none) and 191 against "
-        "148 of 256 track yaws × sides, with 1,738 against 1,298 training successes; seeds "
-        "8-15, never used for tuning, run once after: 98 against 86 of 112 cases, 233 against "
-        "171 of 256 yaws × sides. λ = 0.7, seeds 0-3: 43 against 44 of 56 cases, 92 against "
-        "90 of 128 yaws × sides; seeds 0-6 on the CPU cores of an H100 host: 78 against 86 "
-        "of 98 cases, 165 against 200 of 224 yaws × sides. λ = 0.9 "
-        "(2026-12-18, force filter 0.05 s, seeds 0-3): 35 against 42 of 56 cases",
+        "beyond the paper, chosen by C6 (docs/calibration.md, 'Eligibility traces'; "
+        "docs/decisions.md). The paper's eq. (5) is one-step Q-learning: `--set "
+        "learner.trace_lambda=0` runs it. Above 0, eligibility traces: every decision's TD "
+        "error of eq. (5) also updates the state-action pairs of the trial's earlier decisions,"
+        " each through its trace, decayed by γλ per decision (0.35 at 0.5) and cut at an "
+        "exploratory action (learner.trace_cut). A crossing that needs one action held for 3-6 "
+        "decisions, whose first effect is small, is then credited to the decisions that started"
+        " it, not only one decision back. In the MJX trainer each robot keeps its own traces, "
+        "reset when its next trial starts, and the robots' traced TD errors move a unit by "
+        "their mean (learner.batch_update). Measured 2026-12-22 with the serial learner and "
+        "traces never cut (C MuJoCo, 500 trials of 40 s, greedy trials of 60 s, seeds 0-7 "
+        "paired with λ = 0, this project's 2-core CPU): at 0.5 the greedy policies crossed 90 "
+        "against 77 of the paper's 112 cases (2 seeds at least 13 of 14, against none) and 191 "
+        "against 148 of 256 track yaws × sides, with 1,738 against 1,298 training successes; "
+        "seeds 8-15, never used for tuning, run once after: 98 against 86 of 112 cases, 233 "
+        "against 171 of 256 yaws × sides. λ = 0.7, seeds 0-3: 43 against 44 of 56 cases, 92 "
+        "against 90 of 128 yaws × sides; seeds 0-6 on the CPU cores of an H100 host: 78 against"
+        " 86 of 98 cases, 165 against 200 of 224 yaws × sides. λ = 0.9 "
+        "(2026-12-18, force filter 0.05 s, seeds 0-3): 35 against 42 of 56 cases. With the "
+        "traces cut (watkins), λ = 0.8 against 0.5, seeds 0-7 on the CPU cores of an H100 "
+        "host: 97 against 91 of 112 cases, 229 against 178 of 256 yaws × sides; not yet run "
+        "on this project's CPU",
         "λ of the eligibility traces, 0: eq. (9) as the paper writes it",
     )
     trace_cut: str = param(
-        "naive",
+        "watkins",
         "-",
-        "beyond the paper, with trace_lambda > 0. 'naive' (the default, the measured Q(λ)): "
-        "the traces are never cut. 'watkins' (an option, Watkins's Q(λ); Sutton & Barto, "
-        "2nd ed., 12.10): a trial's traces are zeroed before a decision whose action is not "
-        "the greedy one of eq. (3), so that an exploratory action's outcome is not credited "
-        "to the decisions before it (flat driving's action 1, when a drawn crossing action "
-        "stalls at the step). Measured 2026-12-22 with the serial learner (C MuJoCo, 500 "
-        "trials of 40 s, seeds 0-7 paired with the defaults, this project's CPU): 100 "
-        "against 90 of 112 cases, 212 against 191 of 256 track yaws × sides "
-        "(docs/calibration.md, 'Watkins's Q(λ)')",
+        "beyond the paper, with trace_lambda > 0, chosen by C6 (docs/calibration.md, "
+        "'Watkins's Q(λ)'). 'watkins' (Watkins's Q(λ); Sutton & Barto, 2nd ed., 12.10): a "
+        "trial's traces are zeroed before a decision whose action is not the greedy one of "
+        "eq. (3), so that an exploratory action's outcome is not credited to the decisions "
+        "before it (flat driving's action 1, when a drawn crossing action stalls at the "
+        "step). 'naive' (an option, naive Q(λ)): the traces are never cut. Measured "
+        "2026-12-22 with the serial learner (C MuJoCo, 500 trials of 40 s, greedy trials of "
+        "60 s, this project's 2-core CPU): seeds 0-7, watkins against naive, 100 against 90 "
+        "of 112 cases, 212 against 191 of 256 track yaws × sides; seeds 23-30, never used "
+        "for tuning, run once after: 93 against 80 of 112 cases, 214 against 133 of 256 "
+        "yaws × sides. On the CPU cores of an H100 host, seeds 0-6: 80 against 86 of 98 "
+        "cases, 151 against 200 of 224 yaws × sides",
         "when the eligibility traces are cut",
     )
     blowup_speed: float = param(

@@ -127,6 +127,9 @@ class TrainConfig:
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> TrainConfig:
+        """The config saved by :meth:`to_json`. A learner field the saved config lacks (a run
+        older than the field) takes the value the run was made with
+        (:data:`LEARNER_BEFORE_FIELD`), not today's default."""
         from wheelleg_mjx.model.scenes import TrainingSpec
         from wheelleg_mjx.params import ControlParams, LearnerParams, RobotParams
 
@@ -134,12 +137,17 @@ class TrainConfig:
         env = E.EnvConfig(
             robot=RobotParams(**e["robot"]),
             control=ControlParams(**e["control"]),
-            learner=LearnerParams(**e["learner"]),
+            learner=LearnerParams(**{**LEARNER_BEFORE_FIELD, **e["learner"]}),
             track=TrainingSpec(**e["track"]),
             yaw_max=e["yaw_max"],
         )
         retired = ("env", "rounds_per_call")  # rounds_per_call: the configs of round trainers
         return cls(**{**{k: v for k, v in d.items() if k not in retired}, "env": env})
+
+
+# What a run whose config predates a learner field was trained with: eq. (9) without traces
+# before trace_lambda, traces never cut before trace_cut (whose default is now 'watkins').
+LEARNER_BEFORE_FIELD: dict[str, Any] = {"trace_lambda": 0.0, "trace_cut": "naive"}
 
 
 class TrainState(NamedTuple):
