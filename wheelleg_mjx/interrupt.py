@@ -53,8 +53,13 @@ def stop_requests() -> Iterator[Callable[[], bool]]:
         signal.signal(signal.SIGINT, previous)
 
 
-def report(command: str, what: str | None = None) -> int:
-    """Print the one line after a Ctrl-C: ``what`` happened (default "interrupted") and
-    ``command``, the ``--resume`` command line; return the exit code."""
-    print(f"{what or 'interrupted'}; continue with: {command}", file=sys.stderr, flush=True)
+def report(module: str, out: object | None, stop: BaseException | None = None) -> int:
+    """After a Ctrl-C in ``python -m module``: one line on stderr, what happened (``stop``'s
+    message, else "interrupted") and the ``--resume`` command that continues the run in
+    ``out``; nothing when ``out`` is None (nothing was written to resume). Returns
+    :data:`EXIT_CODE`."""
+    if out is not None:
+        what = str(stop or "") or "interrupted"
+        print(f"{what}; continue with: python -m {module} --resume {out}", file=sys.stderr)
+        sys.stderr.flush()
     return EXIT_CODE

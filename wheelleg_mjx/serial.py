@@ -800,9 +800,7 @@ def main(argv: list[str] | None = None) -> int:
     except runner.UsageError as e:
         p.error(str(e))
     except KeyboardInterrupt:
-        if args.resume is None and args.out is None:
-            return interrupt.EXIT_CODE  # nothing was written to resume from
-        return interrupt.report(f"python -m wheelleg_mjx.serial --resume {out}")
+        return interrupt.report("wheelleg_mjx.serial", args.resume or args.out)
     return 0
 
 

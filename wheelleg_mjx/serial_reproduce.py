@@ -467,7 +467,7 @@ def main_from_args(args: argparse.Namespace, runs: list[Run] | None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        return interrupt.report(f"python -m wheelleg_mjx.reproduce --resume {out}")
+        return interrupt.report("wheelleg_mjx.reproduce", out)
     if args.fig6 is not False:
         draw_fig6(out, eval_trial_time, jobs, config.trials, log=lambda s: print(s, flush=True))
     return 0

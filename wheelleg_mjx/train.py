@@ -284,9 +284,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except (Interrupted, KeyboardInterrupt) as e:
-        if out is None:
-            return interrupt.EXIT_CODE
-        return interrupt.report(f"python -m wheelleg_mjx.train --resume {out}", str(e) or None)
+        return interrupt.report("wheelleg_mjx.train", out, e)
     return 0
 
 
